@@ -1,0 +1,11 @@
+"""`flightsim` console script; each subcommand lives in its own module (``add_parser``)."""
+
+from camera.config import subcommand_cli
+
+SUBCOMMAND_MODULES: tuple[str, ...] = ()  # subcommand modules are added here as they land
+
+main = subcommand_cli(
+    "flightsim",
+    "infotrack flightsim: JSBSim fixed-wing SITL with a MAVLink endpoint and a camera.",
+    SUBCOMMAND_MODULES,
+)
