@@ -1,0 +1,414 @@
+"""MAVLink link to the autopilot (pymavlink): heartbeats, telemetry -> pose history, time sync,
+message-rate requests, setpoints and estimate publication.
+
+The companion is a component of the vehicle's system (component 191, MAV_TYPE_ONBOARD_CONTROLLER).
+A receive thread decodes everything the autopilot sends; a service thread sends our HEARTBEAT at
+1 Hz, TIMESYNC at 1 Hz, and asks ATTITUDE and GLOBAL_POSITION_INT again whenever their measured
+rate falls below what we asked for (a ground station lowered it). Bad packets are counted and
+skipped; socket errors are counted and the link keeps trying.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pymavlink import mavutil
+
+from camera.config import UserError
+from camera.geodesy import Home, geodetic_to_ned
+from companion.link.clock import ClockMap
+from companion.link.pose_history import PoseHistory
+from companion.link.profiles import AutopilotProfile, profile_for
+
+log = logging.getLogger(__name__)
+mavlink = mavutil.mavlink
+
+COMPANION_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
+STREAMED = {"ATTITUDE": 30, "GLOBAL_POSITION_INT": 33}
+
+
+def load_signing_key(path: str | Path) -> bytes:
+    """A 32-byte key file, or a passphrase hashed with SHA-256 (as MAVProxy `signing setup`)."""
+    import hashlib
+    import stat
+
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise UserError(f"{p}: cannot read signing key: {exc.strerror}") from None
+    mode = p.stat().st_mode
+    if mode & (stat.S_IRGRP | stat.S_IROTH):
+        log.warning("%s: signing key is readable by others (chmod 600 %s)", p, p)
+    if len(raw) == 32:
+        return raw
+    text = raw.decode("utf-8", errors="replace").strip()
+    if not text:
+        raise UserError(f"{p}: signing key file is empty")
+    return hashlib.sha256(text.encode("utf-8")).digest()
+
+
+@dataclass
+class LinkStatus:
+    """What the link knows about the autopilot right now."""
+
+    system_id: int = 0
+    autopilot: int = -1
+    custom_mode: int = -1
+    base_mode: int = 0
+    last_heartbeat_local: float = -math.inf
+    last_packet_local: float = -math.inf
+    counters: Counter = field(default_factory=Counter)
+    acks: dict = field(default_factory=dict)  # command id -> (result, local time)
+
+
+class AutopilotLink:
+    """One pymavlink connection to one autopilot."""
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        requested_autopilot: str = "auto",
+        home: Home | None = None,
+        telemetry_hz: float = 50.0,
+        signing_key: bytes | None = None,
+        silence_timeout_s: float = 0.5,
+        heartbeat_timeout_s: float = 2.5,
+        tlog_path: str | Path | None = None,
+        clock=time.monotonic,
+    ) -> None:
+        self.url = url
+        self.requested_autopilot = requested_autopilot
+        self.home = home
+        self._home_from_config = home is not None
+        self.telemetry_hz = float(telemetry_hz)
+        self.signing_key = signing_key
+        self.silence_timeout_s = silence_timeout_s
+        self.heartbeat_timeout_s = heartbeat_timeout_s
+        self.tlog_path = tlog_path
+        self.clock = clock
+        self.poses = PoseHistory()
+        self.timesync = ClockMap()
+        self.status = LinkStatus()
+        self.profile: AutopilotProfile | None = None
+        self._conn = None
+        self._send_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._rate_window: Counter = Counter()
+        self._rate_window_start = 0.0
+        self.measured_rates: dict[str, float] = {}
+        self._home_event = threading.Event()
+
+    # ----------------------------------------------------------------- connection
+    def open(self, wait_s: float = 15.0) -> None:
+        """Connect, wait for the autopilot's HEARTBEAT, learn its system id, start the threads."""
+        try:
+            self._conn = mavutil.mavlink_connection(
+                self.url,
+                source_system=1,
+                source_component=COMPANION_COMPONENT,
+                dialect="ardupilotmega",
+                autoreconnect=True,
+                robust_parsing=True,
+            )
+        except OSError as exc:
+            raise UserError(f"--connect {self.url}: cannot open: {exc.strerror or exc}") from None
+        except Exception as exc:  # pymavlink raises plain Exceptions for bad strings
+            raise UserError(f"--connect {self.url}: cannot open: {exc}") from None
+        if self.tlog_path is not None:
+            self._conn.setup_logfile(str(self.tlog_path), mode="wb")
+        if self.signing_key is not None:
+            self._conn.setup_signing(self.signing_key, sign_outgoing=True)
+        deadline = self.clock() + wait_s
+        next_hb = 0.0
+        while self.clock() < deadline:
+            now = self.clock()
+            if now >= next_hb:
+                self._send_heartbeat()
+                next_hb = now + 1.0
+            msg = self._recv(timeout=0.1)
+            if msg is not None and msg.get_type() == "HEARTBEAT" and self._is_autopilot(msg):
+                self._on_heartbeat(msg)
+                break
+        else:
+            self.close()
+            raise UserError(f"--connect {self.url}: no autopilot HEARTBEAT within {wait_s:g} s")
+        self._conn.mav.srcSystem = self.status.system_id
+        self.profile = profile_for(self.status.autopilot, self.requested_autopilot)
+        log.info(
+            "autopilot system %d (%s profile) on %s",
+            self.status.system_id,
+            self.profile.name,
+            self.url,
+        )
+        self._stop.clear()
+        for target, name in ((self._receive_loop, "mav-rx"), (self._service_loop, "mav-svc")):
+            t = threading.Thread(target=target, name=name, daemon=True)
+            t.start()
+            self._threads.append(t)
+        self.request_rates()
+        if not self._home_from_config:
+            self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
+
+    def wait_home(self, timeout_s: float) -> Home:
+        if self.home is None and not self._home_event.wait(timeout_s):
+            raise UserError(
+                f"--connect {self.url}: no HOME_POSITION from the autopilot within "
+                f"{timeout_s:g} s (give --config with a [home] table)"
+            )
+        assert self.home is not None
+        return self.home
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        self._threads.clear()
+        if self._conn is not None:
+            try:
+                self._conn.close()
+            except OSError:
+                pass
+            self._conn = None
+
+    # ------------------------------------------------------------------- queries
+    def alive(self, now: float | None = None) -> bool:
+        """True while packets flow and heartbeats are recent."""
+        now = self.clock() if now is None else now
+        return (
+            now - self.status.last_packet_local <= self.silence_timeout_s
+            and now - self.status.last_heartbeat_local <= self.heartbeat_timeout_s
+        )
+
+    def boot_time_now(self) -> float | None:
+        return self.timesync.to_boot(self.clock())
+
+    # --------------------------------------------------------------------- sends
+    def _send(self, fn, *args) -> None:
+        if self._conn is None:
+            return
+        try:
+            with self._send_lock:
+                fn(*args)
+            self.status.counters["sent"] += 1
+        except OSError:
+            self.status.counters["send_errors"] += 1
+
+    def _send_heartbeat(self) -> None:
+        self._send(
+            self._conn.mav.heartbeat_send,
+            mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+            mavlink.MAV_AUTOPILOT_INVALID,
+            0,
+            0,
+            mavlink.MAV_STATE_ACTIVE,
+        )
+
+    def command_long(self, command: int, *params: float) -> None:
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        self.status.acks.pop(command, None)
+        self._send(self._conn.mav.command_long_send, self.status.system_id, 1, command, 0, *p)
+
+    def set_mode(self, base: int, main: int, sub: int = 0) -> None:
+        self.command_long(mavlink.MAV_CMD_DO_SET_MODE, base, main, sub)
+
+    def request_rates(self) -> None:
+        interval_us = 1e6 / self.telemetry_hz
+        for msg_id in STREAMED.values():
+            self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
+        self.status.counters["rate_requests"] += 1
+
+    def send_roll_setpoint(self, roll_rad: float) -> bool:
+        """Stream one SET_ATTITUDE_TARGET with the profile's encoding; False if refused."""
+        if self.profile is None or not math.isfinite(roll_rad):
+            self.status.counters["setpoints_refused"] += 1
+            return False
+        sp = self.profile.setpoint(roll_rad)
+        boot = self.boot_time_now() or 0.0
+        self._send(
+            self._conn.mav.set_attitude_target_send,
+            int(boot * 1000) & 0xFFFFFFFF,
+            self.status.system_id,
+            1,
+            sp.type_mask,
+            sp.q,
+            0.0,
+            0.0,
+            0.0,
+            sp.thrust,
+        )
+        self.status.counters["setpoints_sent"] += 1
+        return True
+
+    def publish_estimate(
+        self,
+        lat_deg: float,
+        lon_deg: float,
+        alt_m: float,
+        h_acc_m: float,
+        vel_ne: tuple[float, float],
+        entropy: float,
+        p_detect: float,
+        adsb: bool = False,
+    ) -> None:
+        """CAMERA_TRACKING_GEO_STATUS + NAMED_VALUE_FLOAT (entropy, P(detect)) [+ ADSB_VEHICLE]."""
+        if not all(math.isfinite(v) for v in (lat_deg, lon_deg, alt_m, h_acc_m)):
+            self.status.counters["estimates_refused"] += 1
+            return
+        boot_ms = int((self.boot_time_now() or 0.0) * 1000) & 0xFFFFFFFF
+        lat_e7, lon_e7 = round(lat_deg * 1e7), round(lon_deg * 1e7)
+        vn, ve = (float(v) if math.isfinite(v) else 0.0 for v in vel_ne)
+        nan = float("nan")
+        self._send(
+            self._conn.mav.camera_tracking_geo_status_send,
+            mavlink.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE,
+            lat_e7,
+            lon_e7,
+            float(alt_m),
+            float(h_acc_m),
+            nan,
+            vn,
+            ve,
+            0.0,
+            nan,
+            nan,
+            nan,
+            nan,
+        )
+        self._send(self._conn.mav.named_value_float_send, boot_ms, b"ENTROPY", float(entropy))
+        self._send(self._conn.mav.named_value_float_send, boot_ms, b"PDETECT", float(p_detect))
+        if adsb:
+            heading = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100
+            speed = math.hypot(vn, ve) * 100
+            self._send(
+                self._conn.mav.adsb_vehicle_send,
+                0x1A7C00,
+                lat_e7,
+                lon_e7,
+                0,
+                int(alt_m * 1000),
+                int(heading),
+                int(min(speed, 65535)),
+                0,
+                b"TARGET",
+                17,
+                1,
+                0x1 | 0x2 | 0x4 | 0x10,
+                0,
+            )
+
+    # ------------------------------------------------------------------ receive
+    def _recv(self, timeout: float):
+        try:
+            msg = self._conn.recv_match(blocking=True, timeout=timeout)
+        except (OSError, ValueError, TypeError, IndexError, KeyError) as exc:
+            self.status.counters["recv_errors"] += 1
+            log.debug("receive error: %s", exc)
+            time.sleep(0.01)
+            return None
+        if msg is None:
+            return None
+        if msg.get_type() == "BAD_DATA":
+            self.status.counters["bad_packets"] += 1
+            return None
+        return msg
+
+    def _is_autopilot(self, msg) -> bool:
+        return (
+            msg.get_srcComponent() == 1
+            and msg.type not in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
+            and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+        )
+
+    def _on_heartbeat(self, msg) -> None:
+        s = self.status
+        if s.system_id == 0:
+            s.system_id = msg.get_srcSystem()
+        s.autopilot = msg.autopilot
+        s.custom_mode = msg.custom_mode
+        s.base_mode = msg.base_mode
+        now = self.clock()
+        s.last_heartbeat_local = now
+        s.last_packet_local = now
+
+    def _receive_loop(self) -> None:
+        while not self._stop.is_set():
+            msg = self._recv(timeout=0.05)
+            if msg is None:
+                continue
+            if msg.get_srcSystem() != self.status.system_id:
+                continue
+            try:
+                self._dispatch(msg)
+            except (ValueError, TypeError, AttributeError, OverflowError) as exc:
+                self.status.counters["bad_fields"] += 1
+                log.debug("bad %s: %s", msg.get_type(), exc)
+
+    def _dispatch(self, msg) -> None:
+        kind = msg.get_type()
+        now = self.clock()
+        if msg.get_srcComponent() == 1:
+            self.status.last_packet_local = now
+        self.status.counters[f"rx_{kind}"] += 1
+        self._rate_window[kind] += 1
+        if kind == "HEARTBEAT":
+            if self._is_autopilot(msg):
+                self._on_heartbeat(msg)
+        elif kind == "ATTITUDE":
+            t = msg.time_boot_ms / 1000.0
+            self.timesync.add_arrival(t, now)
+            if not self.poses.add_attitude(
+                t, msg.roll, msg.pitch, msg.yaw, (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+            ):
+                self.status.counters["bad_attitude"] += 1
+        elif kind == "GLOBAL_POSITION_INT":
+            if self.home is None:
+                return
+            t = msg.time_boot_ms / 1000.0
+            ned = geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, 0.0, self.home)
+            ned[2] = -msg.relative_alt / 1000.0
+            vel = np.array([msg.vx, msg.vy, msg.vz], float) / 100.0
+            if not self.poses.add_position(t, ned, vel):
+                self.status.counters["bad_position"] += 1
+        elif kind == "TIMESYNC":
+            if msg.tc1 != 0 and msg.ts1 != 0:
+                self.timesync.add_exchange(msg.ts1 * 1e-9, msg.tc1 * 1e-9, now)
+        elif kind == "HOME_POSITION" and not self._home_from_config:
+            self.home = Home(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000.0)
+            self._home_event.set()
+        elif kind == "COMMAND_ACK":
+            self.status.acks[msg.command] = (msg.result, now)
+
+    # ------------------------------------------------------------------ service
+    def _service_loop(self) -> None:
+        next_hb = next_sync = 0.0
+        self._rate_window_start = self.clock()
+        while not self._stop.wait(0.05):
+            now = self.clock()
+            if now >= next_hb:
+                self._send_heartbeat()
+                next_hb = now + 1.0
+            if now >= next_sync:
+                self._send(self._conn.mav.timesync_send, 0, int(self.clock() * 1e9))
+                next_sync = now + 1.0
+            span = now - self._rate_window_start
+            if span >= 2.0:
+                self.measured_rates = {k: self._rate_window[k] / span for k in STREAMED}
+                self._rate_window.clear()
+                self._rate_window_start = now
+                low = [k for k, r in self.measured_rates.items() if r < 0.8 * self.telemetry_hz]
+                if low and self.alive(now):
+                    log.info(
+                        "telemetry rate low (%s); asking again",
+                        ", ".join(f"{k} {self.measured_rates[k]:.1f} Hz" for k in low),
+                    )
+                    self.request_rates()

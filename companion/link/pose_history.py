@@ -1,0 +1,137 @@
+"""Aircraft pose history from telemetry, interpolated at any timestamp on the autopilot clock.
+
+ATTITUDE and GLOBAL_POSITION_INT arrive as separate streams at their own times; each is kept in a
+bounded ring and interpolated on its own, so a frame stamped between samples gets the pose at its
+own time (DESIGN: "every frame is processed with the pose interpolated at the frame's own
+timestamp"). A query outside the covered span or across a gap larger than ``max_gap_s`` returns
+None: a stale pose is never used.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+
+from camera.geometry import Pose
+
+
+class _Ring:
+    """Bounded time series of fixed-width float rows, appended in time order."""
+
+    def __init__(self, width: int, capacity: int) -> None:
+        self.t = np.full(capacity, np.nan)
+        self.v = np.full((capacity, width), np.nan)
+        self.capacity = capacity
+        self.count = 0  # total appended
+        self.out_of_order = 0
+
+    def append(self, t: float, row: np.ndarray) -> bool:
+        if self.count and t <= self.t[(self.count - 1) % self.capacity]:
+            self.out_of_order += 1
+            return False
+        i = self.count % self.capacity
+        self.t[i] = t
+        self.v[i] = row
+        self.count += 1
+        return True
+
+    def ordered(self) -> tuple[np.ndarray, np.ndarray]:
+        n = min(self.count, self.capacity)
+        if self.count <= self.capacity:
+            return self.t[:n], self.v[:n]
+        start = self.count % self.capacity
+        idx = (np.arange(n) + start) % self.capacity
+        return self.t[idx], self.v[idx]
+
+    def interp(
+        self, t: float, max_gap_s: float, wrap_cols: tuple[int, ...] = ()
+    ) -> np.ndarray | None:
+        ts, vs = self.ordered()
+        if len(ts) == 0 or t < ts[0] or t > ts[-1] + max_gap_s:
+            return None
+        j = int(np.searchsorted(ts, t, side="right"))
+        if j >= len(ts):  # after the last sample, within max_gap_s: hold the last
+            return vs[-1].copy()
+        if j == 0:
+            return vs[0].copy()
+        t0, t1 = ts[j - 1], ts[j]
+        if t1 - t0 > max_gap_s:
+            return None
+        a = (t - t0) / (t1 - t0)
+        d = vs[j] - vs[j - 1]
+        for c in wrap_cols:
+            d[c] = (d[c] + np.pi) % (2 * np.pi) - np.pi
+        return vs[j - 1] + a * d
+
+
+@dataclass(frozen=True)
+class PoseSample:
+    """A pose at a time with the velocity (NED m/s) and whether each part was interpolated."""
+
+    time_s: float
+    pose: Pose
+    velocity_ned: np.ndarray
+
+
+class PoseHistory:
+    """Thread-safe attitude and position history on the autopilot's boot clock (seconds)."""
+
+    def __init__(self, capacity: int = 4096, max_gap_s: float = 0.5) -> None:
+        self._att = _Ring(6, capacity)  # roll, pitch, yaw, p, q, r
+        self._pos = _Ring(6, capacity)  # n, e, d, vn, ve, vd
+        self.max_gap_s = float(max_gap_s)
+        self._lock = threading.Lock()
+        self.rejected = 0
+
+    def add_attitude(
+        self,
+        t: float,
+        roll: float,
+        pitch: float,
+        yaw: float,
+        rates: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> bool:
+        row = np.array([roll, pitch, yaw, *rates], float)
+        finite = np.isfinite(t) and np.all(np.isfinite(row))
+        if not finite or abs(roll) > np.pi or abs(pitch) > np.pi / 2:
+            self.rejected += 1
+            return False
+        with self._lock:
+            return self._att.append(float(t), row)
+
+    def add_position(self, t: float, ned: np.ndarray, vel_ned: np.ndarray) -> bool:
+        row = np.concatenate([np.asarray(ned, float), np.asarray(vel_ned, float)])
+        if not (np.isfinite(t) and np.all(np.isfinite(row))):
+            self.rejected += 1
+            return False
+        with self._lock:
+            return self._pos.append(float(t), row)
+
+    def latest_time(self) -> float | None:
+        with self._lock:
+            ts, _ = self._att.ordered()
+            tp, _ = self._pos.ordered()
+        if len(ts) == 0 or len(tp) == 0:
+            return None
+        return float(min(ts[-1], tp[-1]))
+
+    def sample(self, t: float) -> PoseSample | None:
+        """The pose at time ``t`` (s, autopilot clock), or None when not covered by telemetry."""
+        with self._lock:
+            att = self._att.interp(t, self.max_gap_s, wrap_cols=(0, 2))
+            pos = self._pos.interp(t, self.max_gap_s)
+            if pos is not None:
+                # position between samples: extrapolate the held last sample with its velocity
+                tp, vp = self._pos.ordered()
+                if t > tp[-1]:
+                    pos = vp[-1].copy()
+                    pos[:3] += vp[-1, 3:] * (t - tp[-1])
+        if att is None or pos is None:
+            return None
+        yaw = (att[2] + np.pi) % (2 * np.pi) - np.pi
+        pose = Pose(
+            position_ned=pos[:3].copy(), roll=float(att[0]), pitch=float(att[1]), yaw=float(yaw)
+        )
+        return PoseSample(float(t), pose, pos[3:].copy())

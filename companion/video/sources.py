@@ -1,0 +1,141 @@
+"""Frame sources for the live loop: the flightsim frame stream and any OpenCV source.
+
+Every source yields ``VideoFrame``s stamped on the autopilot's boot clock. A reader thread fills a
+small bounded queue; when the consumer falls behind, the oldest queued frame is dropped and counted.
+Dropped, lost or corrupt frames are only counted: they are never turned into "no detection"
+observations (only frames actually looked at remove probability from the footprint).
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from camera.config import UserError
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class VideoFrame:
+    """One image with its capture time on the autopilot clock (s) and its sequence number."""
+
+    seq: int
+    time_s: float
+    image: np.ndarray
+
+
+class FrameSource:
+    """Base: a reader thread pushes frames into a bounded queue; ``read`` pops them."""
+
+    name = "source"
+
+    def __init__(self, queue_size: int = 4) -> None:
+        self._queue: queue.Queue[VideoFrame] = queue.Queue(maxsize=queue_size)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.counters: Counter = Counter()
+        self.last_frame_local: float | None = None
+
+    def start(self) -> FrameSource:
+        self._thread = threading.Thread(target=self._run_guarded, name=self.name, daemon=True)
+        self._thread.start()
+        return self
+
+    def _run_guarded(self) -> None:
+        try:
+            self._run()
+        except Exception as exc:  # a reader must never take the process down
+            self.counters["reader_failures"] += 1
+            log.warning("%s reader stopped: %s", self.name, exc)
+
+    def _run(self) -> None:  # pragma: no cover - subclasses implement
+        raise NotImplementedError
+
+    def _push(self, frame: VideoFrame) -> None:
+        self.counters["received"] += 1
+        self.last_frame_local = time.monotonic()
+        while True:
+            try:
+                self._queue.put_nowait(frame)
+                return
+            except queue.Full:
+                try:
+                    self._queue.get_nowait()
+                    self.counters["dropped"] += 1
+                except queue.Empty:
+                    pass
+
+    def read(self, timeout: float = 0.1) -> VideoFrame | None:
+        try:
+            return self._queue.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+
+class OpenCVSource(FrameSource):
+    """A device index, /dev/videoN, rtsp/http URL or file read with OpenCV.
+
+    Frames are stamped on arrival with the local monotonic clock minus ``latency_s``, mapped to the
+    autopilot clock with ``to_boot`` (TIMESYNC); a frame that arrives before the clock is known is
+    dropped and counted. A file is paced at its own frame rate when ``pace_files`` is true.
+    """
+
+    name = "opencv"
+
+    def __init__(
+        self,
+        uri: str,
+        to_boot: Callable[[float], float | None],
+        latency_s: float = 0.0,
+        pace_files: bool = True,
+        queue_size: int = 4,
+    ) -> None:
+        super().__init__(queue_size)
+        import cv2
+
+        self.uri = uri
+        self.to_boot = to_boot
+        self.latency_s = float(latency_s)
+        target: int | str = int(uri) if uri.isdigit() else uri
+        self._cap = cv2.VideoCapture(target)
+        if not self._cap.isOpened():
+            raise UserError(f"--video {uri}: OpenCV cannot open this source")
+        fps = self._cap.get(cv2.CAP_PROP_FPS)
+        is_file = not uri.isdigit() and "://" not in uri and not uri.startswith("/dev/")
+        self._period = (1.0 / fps) if (pace_files and is_file and fps and fps > 0) else 0.0
+
+    def _run(self) -> None:
+        seq = 0
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            ok, image = self._cap.read()
+            arrival = time.monotonic()
+            if not ok or image is None:
+                self.counters["end_or_error"] += 1
+                break
+            seq += 1
+            if image.ndim != 3 or image.shape[2] != 3:
+                self.counters["corrupt"] += 1
+                continue
+            boot = self.to_boot(arrival - self.latency_s)
+            if boot is None:
+                self.counters["unstamped"] += 1
+                continue
+            self._push(VideoFrame(seq, boot, image))
+            if self._period:
+                next_t += self._period
+                self._stop.wait(max(0.0, next_t - time.monotonic()))
+        self._cap.release()
