@@ -1,0 +1,107 @@
+"""When the companion may move the aircraft: the engage / release state machine.
+
+Pure logic: ``update`` is called at the setpoint rate with the time, whether the link is alive and
+the autopilot's current custom mode, and says whether to send a setpoint now and whether to ask
+for a mode. States:
+
+- ``advisory``: estimates, plans and logs; sends nothing that moves the aircraft (the default).
+- ``pre_stream``: (PX4) setpoints stream for ``profile.pre_stream_s`` before the mode switch.
+- ``switching``: the engage mode was asked for (again every ``retry_s``) and setpoints stream.
+- ``engaged``: the autopilot is in the engage mode; setpoints stream.
+- ``released``: the pilot (or a failsafe) changed mode while engaged: stop, never fight.
+- ``link_lost``: the autopilot went silent: stop commanding at once. When the link is back the
+  state stays ``link_lost`` (commanding nothing) until ``request_engage`` is called again.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from companion.link.profiles import AutopilotProfile
+
+
+@dataclass(frozen=True)
+class Decision:
+    send_setpoint: bool
+    mode_request: tuple[int, int, int] | None = None
+
+
+class Engagement:
+    def __init__(
+        self,
+        profile: AutopilotProfile,
+        engage: bool = False,
+        retry_s: float = 1.0,
+        max_tries: int = 5,
+    ) -> None:
+        self.profile = profile
+        self.state = "advisory"
+        self.retry_s = retry_s
+        self.max_tries = max_tries
+        self._since = 0.0
+        self._last_request = -1e9
+        self._tries = 0
+        self._pending = engage
+        self.history: list[tuple[float, str]] = []
+
+    def _enter(self, now: float, state: str) -> None:
+        if state != self.state:
+            self.state = state
+            self._since = now
+            self.history.append((now, state))
+
+    def request_engage(self) -> None:
+        """Ask to (re-)engage at the next update (the --engage flag, SIGUSR1)."""
+        self._pending = True
+
+    @property
+    def commanding(self) -> bool:
+        return self.state in ("pre_stream", "switching", "engaged")
+
+    def update(self, now: float, link_alive: bool, custom_mode: int) -> Decision:
+        if not link_alive:
+            if self.commanding or self._pending:
+                self._pending = False
+                self._enter(now, "link_lost")
+            return Decision(False)
+        if self._pending:
+            self._pending = False
+            self._tries = 0
+            if self.profile.is_engaged_mode(custom_mode):
+                self._enter(now, "engaged")
+            elif self.profile.pre_stream_s > 0:
+                self._enter(now, "pre_stream")
+            else:
+                self._enter(now, "switching")
+                self._last_request = -1e9
+        if self.state == "pre_stream":
+            if now - self._since >= self.profile.pre_stream_s:
+                self._enter(now, "switching")
+                self._last_request = -1e9
+            return Decision(True)
+        if self.state == "switching":
+            if self.profile.is_engaged_mode(custom_mode):
+                self._enter(now, "engaged")
+                return Decision(True)
+            if now - self._last_request >= self.retry_s:
+                if self._tries >= self.max_tries:
+                    self._enter(now, "advisory")
+                    return Decision(False)
+                self._tries += 1
+                self._last_request = now
+                return Decision(True, self.profile.engage_mode())
+            return Decision(True)
+        if self.state == "engaged":
+            if not self.profile.is_engaged_mode(custom_mode):
+                self._enter(now, "released")
+                return Decision(False)
+            return Decision(True)
+        return Decision(False)
+
+    def on_exit(
+        self, now: float, link_alive: bool, custom_mode: int
+    ) -> tuple[int, int, int] | None:
+        """Hand back to LOITER (PX4: HOLD) if we hold the aircraft; otherwise leave it alone."""
+        hold = self.commanding and link_alive and self.profile.is_engaged_mode(custom_mode)
+        self._enter(now, "advisory")
+        return self.profile.release_mode() if hold else None

@@ -1,0 +1,62 @@
+"""Engage / release state machine for both profiles."""
+
+from companion.link.engagement import Engagement
+from companion.link.profiles import ARDUPILOT, PX4
+
+GUIDED, LOITER, FBWA = 15, 12, 5
+OFFBOARD, HOLD = 6 << 16, (4 << 16) | (3 << 24)
+
+
+def test_advisory_sends_nothing():
+    e = Engagement(ARDUPILOT, engage=False)
+    for k in range(50):
+        d = e.update(k * 0.1, True, LOITER)
+        assert not d.send_setpoint and d.mode_request is None
+    assert e.on_exit(5.0, True, LOITER) is None
+
+
+def test_arduplane_engage_then_pilot_takes_over():
+    e = Engagement(ARDUPILOT, engage=True)
+    d = e.update(0.0, True, LOITER)
+    assert d.send_setpoint and d.mode_request == (1, GUIDED, 0)
+    assert e.update(0.2, True, LOITER).mode_request is None  # waits retry_s before asking again
+    assert e.update(1.1, True, LOITER).mode_request == (1, GUIDED, 0)
+    assert e.update(1.3, True, GUIDED).send_setpoint and e.state == "engaged"
+    d = e.update(1.5, True, FBWA)  # the pilot switched
+    assert not d.send_setpoint and e.state == "released"
+    for k in range(20):
+        assert not e.update(2 + 0.1 * k, True, FBWA).send_setpoint  # never fights back
+    assert e.on_exit(5.0, True, FBWA) is None
+
+
+def test_px4_streams_before_offboard_switch():
+    e = Engagement(PX4, engage=True)
+    requests = []
+    t = 0.0
+    while t < 3.0:
+        d = e.update(t, True, OFFBOARD if requests else HOLD)
+        assert d.send_setpoint
+        if d.mode_request:
+            requests.append(t)
+        t += 0.1
+    assert requests and requests[0] >= PX4.pre_stream_s - 1e-9
+    assert e.state == "engaged"
+    assert e.on_exit(3.0, True, OFFBOARD) == (1, 4, 3)
+
+
+def test_link_loss_stops_and_needs_a_new_engage():
+    e = Engagement(ARDUPILOT, engage=True)
+    e.update(0.0, True, GUIDED)
+    assert e.state == "engaged"
+    assert not e.update(0.5, False, GUIDED).send_setpoint and e.state == "link_lost"
+    # link back: still not commanding until told
+    for k in range(10):
+        assert not e.update(1 + 0.1 * k, True, GUIDED).send_setpoint
+    e.request_engage()
+    assert e.update(3.0, True, GUIDED).send_setpoint and e.state == "engaged"
+
+
+def test_gives_up_when_mode_is_refused():
+    e = Engagement(ARDUPILOT, engage=True, max_tries=3)
+    asked = sum(e.update(0.5 * k, True, LOITER).mode_request is not None for k in range(20))
+    assert asked == 3 and e.state == "advisory"
