@@ -1,0 +1,458 @@
+"""Geometry of a pinhole camera fixed to a (banking) aircraft over flat ground.
+
+Frames (see DESIGN.md): world NED with the ground at z = 0; body FRD; camera as OpenCV (x right,
+y down, z along the optical axis). The aircraft attitude is ZYX Euler (yaw, pitch, roll) of body
+relative to NED. The mount rotation body -> camera is, at zero mount angles, "straight down, image
+top toward the nose": camera z = body z, camera x = body y (right wing), camera y = -body x.
+Non-zero ``mount_roll/pitch/yaw`` rotate the camera like a gimbal in body axes (ZYX): a positive
+mount roll tilts the view like a positive aircraft roll (toward the left wing), a positive mount
+pitch tilts the optical axis toward the nose.
+
+Pixels: OpenCV convention, pixel (u, v) has its centre at integer coordinates, so the image covers
+u in [-0.5, W - 0.5], v in [-0.5, H - 0.5]; the default principal point is ((W-1)/2, (H-1)/2) and
+the default focal length gives exactly ``hfov`` across the full image width.
+
+Footprint (the sensor footprint F(y) of eq. 18): the ground seen by the camera, limited to
+``footprint_max_range_m`` horizontal distance from the point below the camera. Corner rays that
+miss the ground (at or above the horizon) are handled by clipping the image in the camera's
+normalised plane against the half-plane of rays that point down enough to land beyond that range;
+the result is then cut by the range disk (a 64-gon). ``Footprint.clipped`` tells that either cut
+happened. A camera that sees no ground (all rays above the horizon, or altitude <= 0) has an empty
+footprint. ``in_footprint`` uses the same definition (in image, in front, within range).
+
+A pose with a NaN or infinite value is rejected by ``Pose`` with a ValueError.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+
+from camera.config import ConfigError, Field, read_table
+
+CAMERA_FIELDS: tuple[Field, ...] = (
+    Field("width_px", int, 640, lo=16, hi=8192, doc="image width"),
+    Field("height_px", int, 480, lo=16, hi=8192, doc="image height"),
+    Field(
+        "hfov_deg",
+        float,
+        24.0,
+        lo=0.5,
+        hi=170.0,
+        doc="horizontal field of view across the full width (the paper's beta); ignored if fx_px",
+    ),
+    Field("fx_px", float, None, lo=1.0, doc="focal length in pixels (optional, overrides hfov)"),
+    Field("fy_px", float, None, lo=1.0, doc="vertical focal length (optional; default fx)"),
+    Field("cx_px", float, None, doc="principal point u (optional; default (width-1)/2)"),
+    Field("cy_px", float, None, doc="principal point v (optional; default (height-1)/2)"),
+    Field(
+        "distortion",
+        list,
+        None,
+        doc="OpenCV distortion coefficients [k1, k2, p1, p2(, k3(, k4, k5, k6))] (optional)",
+    ),
+    Field("mount_roll_deg", float, 0.0, lo=-180.0, hi=180.0, doc="mount roll about body x"),
+    Field("mount_pitch_deg", float, 0.0, lo=-90.0, hi=90.0, doc="mount pitch (+ toward nose)"),
+    Field("mount_yaw_deg", float, 0.0, lo=-180.0, hi=180.0, doc="mount yaw about body z"),
+    Field("rate_hz", float, 10.0, lo=0.0, hi=240.0, lo_open=True, doc="frame rate"),
+    Field(
+        "footprint_max_range_m",
+        float,
+        2000.0,
+        lo=1.0,
+        doc="footprint limited to this horizontal distance from the point below the camera",
+    ),
+)
+
+# body -> camera at zero mount angles: x_c = y_b, y_c = -x_b, z_c = z_b
+_R_CB0 = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+_DISK_SIDES = 64
+
+
+def euler_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """Rotation matrix (3, 3) of ZYX Euler angles: maps body vectors to the reference frame."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class Pose:
+    """Aircraft pose: NED position (m; altitude above ground = -z) and FRD attitude (rad, ZYX)."""
+
+    position_ned: np.ndarray
+    roll: float = 0.0
+    pitch: float = 0.0
+    yaw: float = 0.0
+
+    def __post_init__(self) -> None:
+        p = np.asarray(self.position_ned, float).reshape(-1).copy()
+        if p.shape != (3,):
+            raise ValueError(f"Pose.position_ned: expected 3 values, got {p.shape[0]}")
+        p.flags.writeable = False
+        object.__setattr__(self, "position_ned", p)
+        for name in ("roll", "pitch", "yaw"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        values = (*p, self.roll, self.pitch, self.yaw)
+        if not all(math.isfinite(v) for v in values):
+            raise ValueError(
+                f"Pose: non-finite value (position_ned={p.tolist()}, roll={self.roll}, "
+                f"pitch={self.pitch}, yaw={self.yaw})"
+            )
+
+    @property
+    def altitude_m(self) -> float:
+        """Height above the flat ground (z = 0)."""
+        return -float(self.position_ned[2])
+
+    def body_to_ned(self) -> np.ndarray:
+        """Rotation (3, 3) body FRD -> NED."""
+        return euler_zyx(self.roll, self.pitch, self.yaw)
+
+
+@dataclass(frozen=True, eq=False)
+class Footprint:
+    """Ground polygon (M, 2) north/east seen by the camera, in image-border order; ``clipped``
+    when rays missed the ground or the range limit cut it; M == 0 when no ground is seen."""
+
+    polygon: np.ndarray
+    clipped: bool
+
+    @property
+    def empty(self) -> bool:
+        return len(self.polygon) == 0
+
+    def area_m2(self) -> float:
+        """Polygon area (shoelace), 0 if empty."""
+        if len(self.polygon) < 3:
+            return 0.0
+        x, y = self.polygon[:, 0], self.polygon[:, 1]
+        return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def _as_points3(points: np.ndarray) -> np.ndarray:
+    p = np.asarray(points, float)
+    if p.ndim == 1:
+        p = p.reshape(1, -1)
+    if p.ndim != 2 or p.shape[1] not in (2, 3):
+        raise ValueError(f"points: expected shape (N, 2) or (N, 3), got {p.shape}")
+    if p.shape[1] == 2:
+        p = np.hstack([p, np.zeros((len(p), 1))])
+    return p
+
+
+def _as_pixels(pixels: np.ndarray) -> np.ndarray:
+    px = np.asarray(pixels, float)
+    if px.ndim == 1:
+        px = px.reshape(1, -1)
+    if px.ndim != 2 or px.shape[1] != 2:
+        raise ValueError(f"pixels: expected shape (N, 2), got {px.shape}")
+    return px
+
+
+def _clip_half_plane(poly: np.ndarray, n: np.ndarray, offset: float) -> np.ndarray:
+    """Sutherland-Hodgman: keep the part of polygon (M, d) where poly @ n >= offset."""
+    if len(poly) == 0:
+        return poly
+    s = poly @ n - offset
+    out = []
+    m = len(poly)
+    for i in range(m):
+        j = (i + 1) % m
+        a, b, sa, sb = poly[i], poly[j], s[i], s[j]
+        if sa >= 0.0:
+            out.append(a)
+        if (sa >= 0.0) != (sb >= 0.0):
+            out.append(a + (b - a) * (sa / (sa - sb)))
+    return np.asarray(out, float).reshape(-1, poly.shape[1])
+
+
+class CameraModel:
+    """Pinhole camera (optional OpenCV distortion) on a fixed mount; all methods are vectorised."""
+
+    def __init__(
+        self,
+        width: int = 640,
+        height: int = 480,
+        K: np.ndarray | None = None,
+        dist: np.ndarray | None = None,
+        *,
+        hfov_rad: float = math.radians(24.0),
+        mount_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        rate_hz: float = 10.0,
+        footprint_max_range_m: float = 2000.0,
+    ) -> None:
+        self.width = int(width)
+        self.height = int(height)
+        if K is None:
+            fx = (self.width / 2.0) / math.tan(hfov_rad / 2.0)
+            K = np.array(
+                [[fx, 0.0, (self.width - 1) / 2.0], [0.0, fx, (self.height - 1) / 2.0], [0, 0, 1]]
+            )
+        self.K = np.asarray(K, float).reshape(3, 3)
+        self.K_inv = np.linalg.inv(self.K)
+        d = np.zeros(0) if dist is None else np.asarray(dist, float).reshape(-1)
+        if d.size not in (0, 4, 5, 8):
+            raise ValueError(f"dist: expected 4, 5 or 8 coefficients, got {d.size}")
+        self.dist = d if np.any(d != 0.0) else np.zeros(0)
+        self.mount_rpy_rad = tuple(float(a) for a in mount_rpy_rad)
+        self.R_cam_body = _R_CB0 @ euler_zyx(*self.mount_rpy_rad).T
+        self.rate_hz = float(rate_hz)
+        self.footprint_max_range_m = float(footprint_max_range_m)
+        # normalised (undistorted) image border, in order TL, TR, BR, BL, and its max radius
+        w, h = self.width - 0.5, self.height - 0.5
+        n_edge = 2 if self.dist.size == 0 else 33
+        t = np.linspace(0.0, 1.0, n_edge)[:-1]
+        border = np.vstack(
+            [
+                np.column_stack([-0.5 + t * (w + 0.5), np.full_like(t, -0.5)]),
+                np.column_stack([np.full_like(t, w), -0.5 + t * (h + 0.5)]),
+                np.column_stack([w - t * (w + 0.5), np.full_like(t, h)]),
+                np.column_stack([np.full_like(t, -0.5), h - t * (h + 0.5)]),
+            ]
+        )
+        self.border_px = border
+        self._border_norm = self.undistort_normalized(border)
+        self._r2_max = 1.05 * float(np.max(np.sum(self._border_norm**2, axis=1)))
+
+    # ---- construction -------------------------------------------------------------------------
+    @classmethod
+    def from_config(cls, table: Mapping[str, Any] | None, where: str = "camera") -> CameraModel:
+        """Build from the scenario's ``[camera]`` table (keys: CAMERA_FIELDS)."""
+        cfg = read_table(table, CAMERA_FIELDS, where)
+        w, h = cfg["width_px"], cfg["height_px"]
+        K = None
+        if cfg["fx_px"] is not None:
+            fx = cfg["fx_px"]
+            fy = cfg["fy_px"] if cfg["fy_px"] is not None else fx
+            cx = cfg["cx_px"] if cfg["cx_px"] is not None else (w - 1) / 2.0
+            cy = cfg["cy_px"] if cfg["cy_px"] is not None else (h - 1) / 2.0
+            K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        else:
+            for key in ("fy_px", "cx_px", "cy_px"):
+                if cfg[key] is not None:
+                    raise ConfigError(f"key '{where}.{key}': needs '{where}.fx_px' as well")
+        dist = None
+        if cfg["distortion"] is not None:
+            d = cfg["distortion"]
+            ok = len(d) in (4, 5, 8) and all(
+                isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+                for x in d
+            )
+            if not ok:
+                raise ConfigError(
+                    f"key '{where}.distortion': expected 4, 5 or 8 finite numbers, got {d!r}"
+                )
+            dist = np.asarray(d, float)
+        return cls(
+            w,
+            h,
+            K,
+            dist,
+            hfov_rad=math.radians(cfg["hfov_deg"]),
+            mount_rpy_rad=(
+                math.radians(cfg["mount_roll_deg"]),
+                math.radians(cfg["mount_pitch_deg"]),
+                math.radians(cfg["mount_yaw_deg"]),
+            ),
+            rate_hz=cfg["rate_hz"],
+            footprint_max_range_m=cfg["footprint_max_range_m"],
+        )
+
+    @property
+    def hfov_rad(self) -> float:
+        """Horizontal field of view across the full width (undistorted pinhole)."""
+        fx, cx = self.K[0, 0], self.K[0, 2]
+        return math.atan((cx + 0.5) / fx) + math.atan((self.width - 0.5 - cx) / fx)
+
+    @property
+    def vfov_rad(self) -> float:
+        fy, cy = self.K[1, 1], self.K[1, 2]
+        return math.atan((cy + 0.5) / fy) + math.atan((self.height - 0.5 - cy) / fy)
+
+    # ---- lens ---------------------------------------------------------------------------------
+    def distort_normalized(self, xy: np.ndarray) -> np.ndarray:
+        """Apply the OpenCV distortion model to normalised coordinates (N, 2)."""
+        if self.dist.size == 0:
+            return xy
+        d = np.zeros(8)
+        d[: self.dist.size] = self.dist
+        k1, k2, p1, p2, k3, k4, k5, k6 = d
+        x, y = xy[:, 0], xy[:, 1]
+        r2 = x * x + y * y
+        radial = (1 + r2 * (k1 + r2 * (k2 + r2 * k3))) / (1 + r2 * (k4 + r2 * (k5 + r2 * k6)))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        return np.column_stack([xd, yd])
+
+    def undistort_normalized(self, pixels: np.ndarray) -> np.ndarray:
+        """Pixels (N, 2) -> undistorted normalised coordinates (N, 2) (x_c/z_c, y_c/z_c)."""
+        px = _as_pixels(pixels)
+        if self.dist.size == 0:
+            return (px - self.K[:2, 2]) @ self.K_inv[:2, :2].T
+        target = (px - self.K[:2, 2]) @ self.K_inv[:2, :2].T  # distorted normalised
+        # OpenCV's initial guess (its fixed-point iteration), then Newton steps to ~1e-12
+        xy = cv2.undistortPoints(px.reshape(-1, 1, 2), self.K, self.dist).reshape(-1, 2)
+        xy = xy.astype(float)
+        eps = 1e-7
+        for _ in range(6):
+            f = self.distort_normalized(xy) - target
+            jx = (self.distort_normalized(xy + np.array([eps, 0.0])) - target - f) / eps
+            jy = (self.distort_normalized(xy + np.array([0.0, eps])) - target - f) / eps
+            det = jx[:, 0] * jy[:, 1] - jy[:, 0] * jx[:, 1]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                dx = (f[:, 0] * jy[:, 1] - jy[:, 0] * f[:, 1]) / det
+                dy = (jx[:, 0] * f[:, 1] - f[:, 0] * jx[:, 1]) / det
+            xy = xy - np.column_stack([dx, dy])
+            if np.nanmax(np.abs(f), initial=0.0) < 1e-13:
+                break
+        return xy
+
+    def normalized_to_pixels(self, xy: np.ndarray) -> np.ndarray:
+        """Undistorted normalised coordinates (N, 2) -> pixels (N, 2) (distortion applied)."""
+        xd = self.distort_normalized(xy)
+        K = self.K
+        return np.column_stack(
+            [K[0, 0] * xd[:, 0] + K[0, 1] * xd[:, 1] + K[0, 2], K[1, 1] * xd[:, 1] + K[1, 2]]
+        )
+
+    # ---- pose ---------------------------------------------------------------------------------
+    def world_to_camera(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
+        """(R (3, 3), C (3,)) with x_cam = R @ (x_world - C)."""
+        return self.R_cam_body @ pose.body_to_ned().T, pose.position_ned
+
+    def _camera_points(self, pose: Pose, points: np.ndarray) -> np.ndarray:
+        R, C = self.world_to_camera(pose)
+        p = np.asarray(points, float)
+        if p.ndim == 2 and p.shape[1] == 2:  # ground points: skip building (N, 3)
+            return p @ R[:, :2].T - R @ C
+        return (_as_points3(p) - C) @ R.T
+
+    def project(self, pose: Pose, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World points (N, 2) on the ground or (N, 3) NED -> (pixels (N, 2), visible (N,)).
+
+        ``visible``: in front of the camera and inside the image; pixels of points behind the
+        camera are NaN.
+        """
+        pc = self._camera_points(pose, points)
+        z = pc[:, 2]
+        front = z > 1e-9
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xy = pc[:, :2] / np.where(front, z, np.nan)[:, None]
+        px = self.normalized_to_pixels(xy)
+        visible = front & self._inside(px)
+        if self.dist.size:
+            with np.errstate(invalid="ignore"):
+                visible &= np.sum(xy * xy, axis=1) <= self._r2_max
+        return px, visible
+
+    def _inside(self, px: np.ndarray) -> np.ndarray:
+        with np.errstate(invalid="ignore"):
+            return (
+                (px[:, 0] >= -0.5)
+                & (px[:, 0] <= self.width - 0.5)
+                & (px[:, 1] >= -0.5)
+                & (px[:, 1] <= self.height - 0.5)
+            )
+
+    def pixel_ray(self, pose: Pose, pixels: np.ndarray) -> np.ndarray:
+        """Unit ray directions (N, 3) in NED through pixels (N, 2)."""
+        xy = self.undistort_normalized(pixels)
+        rays = np.hstack([xy, np.ones((len(xy), 1))])
+        R, _ = self.world_to_camera(pose)
+        d = rays @ R  # R.T @ ray for each row
+        return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+    def back_project(self, pose: Pose, pixels: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Flat-ground intersection (N, 2) north/east of pixel rays; ``valid`` False (and NaN)
+        where the ray misses the ground (at/above the horizon) or the camera is not above it."""
+        d = self.pixel_ray(pose, pixels)
+        alt = pose.altitude_m
+        valid = (d[:, 2] > 1e-12) & (alt > 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(valid, alt / d[:, 2], np.nan)
+        ground = pose.position_ned[:2] + t[:, None] * d[:, :2]
+        return ground, valid
+
+    # ---- footprint ----------------------------------------------------------------------------
+    def footprint(self, pose: Pose) -> Footprint:
+        """The ground polygon seen by the camera (see the module docstring for clipping)."""
+        alt = pose.altitude_m
+        if alt <= 0.0:
+            return Footprint(np.zeros((0, 2)), True)
+        R, C = self.world_to_camera(pose)
+        rmax = self.footprint_max_range_m
+        poly = np.hstack([self._border_norm, np.ones((len(self._border_norm), 1))])
+        n_down = R[:, 2]  # world down axis in camera coordinates: d_z = n_down . ray
+        delta = min(0.5, alt / (2.0 * rmax))
+        clipped = bool(np.any(poly @ n_down < delta))
+        if clipped:
+            poly = _clip_half_plane(poly, n_down, delta)
+            if len(poly) < 3:
+                return Footprint(np.zeros((0, 2)), True)
+        d = poly @ R  # world directions
+        ground = C[:2] + (alt / d[:, 2])[:, None] * d[:, :2]
+        rel = ground - C[:2]
+        if np.any(np.sum(rel * rel, axis=1) > rmax * rmax):
+            clipped = True
+            ang = 2.0 * np.pi * (np.arange(_DISK_SIDES) + 0.5) / _DISK_SIDES
+            normals = np.column_stack([np.cos(ang), np.sin(ang)])
+            off = -rmax * math.cos(math.pi / _DISK_SIDES)
+            for nrm in normals:
+                rel = _clip_half_plane(rel, -nrm, off)
+            if len(rel) < 3:
+                return Footprint(np.zeros((0, 2)), True)
+            ground = C[:2] + rel
+        return Footprint(ground, clipped)
+
+    def in_footprint(self, pose: Pose, points: np.ndarray) -> np.ndarray:
+        """(N,) bool: ground points (N, 2) inside the footprint (in image, within range)."""
+        p = np.asarray(points, float).reshape(-1, 2)
+        if pose.altitude_m <= 0.0:
+            return np.zeros(len(p), bool)
+        if self.dist.size == 0 and self.K[0, 1] == 0.0:
+            # fast path: the image bounds as linear inequalities on camera coordinates
+            pc = self._camera_points(pose, p)
+            x, y, z = pc[:, 0], pc[:, 1], pc[:, 2]
+            fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
+            u = fx * x + cx * z
+            v = fy * y + cy * z
+            visible = (
+                (z > 1e-9)
+                & (u >= -0.5 * z)
+                & (u <= (self.width - 0.5) * z)
+                & (v >= -0.5 * z)
+                & (v <= (self.height - 0.5) * z)
+            )
+        else:
+            _, visible = self.project(pose, p)
+        rel = p - pose.position_ned[:2]
+        return visible & (np.sum(rel * rel, axis=1) <= self.footprint_max_range_m**2)
+
+    # ---- bearings (eq. 18) --------------------------------------------------------------------
+    def bearing_of_pixel(self, pixels: np.ndarray) -> np.ndarray:
+        """Two angles (N, 2) in radians: (atan2(x_c, z_c), atan2(y_c, z_c)) of the undistorted
+        ray through each pixel (N, 2)."""
+        return np.arctan(self.undistort_normalized(pixels))
+
+    def predicted_bearing(self, pose: Pose, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Bearing angles (N, 2) of world points (N, 2)/(N, 3) in the camera frame and an
+        ``in_front`` mask (N,) (z_c > 0); angles of points behind the camera are still defined."""
+        pc = self._camera_points(pose, points)
+        ang = np.arctan2(pc[:, :2], pc[:, 2:3])
+        return ang, pc[:, 2] > 0.0
+
+
+__all__ = ["CAMERA_FIELDS", "CameraModel", "Footprint", "Pose", "euler_zyx"]
