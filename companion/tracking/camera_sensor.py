@@ -1,0 +1,191 @@
+"""The camera sensor of eq. (18): footprint-limited detection with a noisy bearing.
+
+A target inside the footprint ``F(y)`` of the camera at pose ``y`` is missed with probability
+``P_miss`` and otherwise measured as a bearing (two angles in the camera frame, the
+``camera.geometry`` convention) with isotropic Gaussian noise ``sigma``; outside it is never seen.
+Observations are ``None`` (looked, saw nothing) or an array (2,) of bearing angles in radians.
+
+Extensions (both off by default, giving eq. (18) exactly):
+- ``false_alarm_prob``: per looked-at frame, when the target is not detected, a clutter detection
+  appears with this probability, uniform over the image's bearing rectangle;
+- ``attitude_sigma_rad``: attitude uncertainty, which adds to the bearing noise in quadrature
+  (a small rotation error moves the bearing of a ground point by about the same angle).
+
+``CameraSensor`` holds the parameters; ``CameraSensor.at(pose)`` gives the sensor at one pose,
+which follows the tracking ``SensorModel`` interface (``log_likelihood(z, positions)`` and
+``sample(positions, weights, rng)``) and also offers batched forms that the planner uses with
+common random numbers (``predict``, ``log_likelihood_many``, ``sample_many``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from camera.config import Field
+from camera.geometry import CameraModel, Pose
+
+SENSOR_FIELDS: tuple[Field, ...] = (
+    Field("p_miss", float, 0.1, lo=0.0, hi=1.0, hi_open=True, doc="miss probability in F(y)"),
+    Field("sigma_deg", float, 2.5, lo=0.0, lo_open=True, hi=45.0, doc="bearing noise (1 sigma)"),
+    Field(
+        "false_alarm_prob",
+        float,
+        0.0,
+        lo=0.0,
+        hi=1.0,
+        hi_open=True,
+        doc="probability of a clutter detection in a frame without the target",
+    ),
+    Field(
+        "attitude_sigma_deg",
+        float,
+        0.0,
+        lo=0.0,
+        hi=45.0,
+        doc="attitude uncertainty, inflates the bearing sigma in quadrature",
+    ),
+)
+
+N_UNIFORMS = 5  # per sampled observation: particle, miss, false alarm, 2 clutter angles
+
+
+@dataclass(frozen=True)
+class Prediction:
+    """What the camera at one pose would see of each particle: ``inside`` F(y) (N,) and the
+    noise-free bearing (N, 2)."""
+
+    inside: np.ndarray
+    bearing: np.ndarray
+
+
+class CameraSensor:
+    """Eq. (18) parameters plus the camera geometry; ``at(pose)`` binds a pose."""
+
+    def __init__(
+        self,
+        camera: CameraModel,
+        p_miss: float = 0.1,
+        sigma_rad: float = math.radians(2.5),
+        false_alarm_prob: float = 0.0,
+        attitude_sigma_rad: float = 0.0,
+    ) -> None:
+        if not 0.0 <= p_miss < 1.0:
+            raise ValueError(f"p_miss must be in [0, 1), got {p_miss}")
+        if not sigma_rad > 0.0:
+            raise ValueError(f"sigma_rad must be > 0, got {sigma_rad}")
+        if not 0.0 <= false_alarm_prob < 1.0:
+            raise ValueError(f"false_alarm_prob must be in [0, 1), got {false_alarm_prob}")
+        self.camera = camera
+        self.p_miss = float(p_miss)
+        self.false_alarm_prob = float(false_alarm_prob)
+        self.sigma = math.hypot(float(sigma_rad), float(attitude_sigma_rad))
+        # bearing rectangle of the image (for uniform clutter): half-angles from the optics
+        fx, fy = camera.K[0, 0], camera.K[1, 1]
+        cx, cy = camera.K[0, 2], camera.K[1, 2]
+        self.bearing_lo = np.array([-math.atan((cx + 0.5) / fx), -math.atan((cy + 0.5) / fy)])
+        self.bearing_hi = np.array(
+            [math.atan((camera.width - 0.5 - cx) / fx), math.atan((camera.height - 0.5 - cy) / fy)]
+        )
+        self.clutter_log_density = -float(np.log(np.prod(self.bearing_hi - self.bearing_lo)))
+
+    @classmethod
+    def from_config(cls, camera: CameraModel, cfg: dict) -> CameraSensor:
+        """From a table validated with ``SENSOR_FIELDS`` (degrees at the edge)."""
+        return cls(
+            camera,
+            cfg["p_miss"],
+            math.radians(cfg["sigma_deg"]),
+            cfg["false_alarm_prob"],
+            math.radians(cfg["attitude_sigma_deg"]),
+        )
+
+    def at(self, pose: Pose) -> PosedCameraSensor:
+        """The sensor model with the camera at ``pose``."""
+        return PosedCameraSensor(self, pose)
+
+
+class PosedCameraSensor:
+    """Eq. (18) at one camera pose (a tracking ``SensorModel``)."""
+
+    def __init__(self, sensor: CameraSensor, pose: Pose) -> None:
+        self.sensor = sensor
+        self.pose = pose
+
+    def predict(self, positions: np.ndarray) -> Prediction:
+        """Footprint membership and noise-free bearings of ground positions (N, 2)."""
+        p = np.asarray(positions, float).reshape(-1, 2)
+        cam = self.sensor.camera
+        inside = cam.in_footprint(self.pose, p)
+        bearing, _ = cam.predicted_bearing(self.pose, p)
+        return Prediction(inside, bearing)
+
+    def log_likelihood_many(self, pred: Prediction, zs: np.ndarray) -> np.ndarray:
+        """log p(z | x) (B, N) for B observations ``zs`` (B, 2) (a NaN row = empty observation)
+        at the particles described by ``pred``."""
+        s = self.sensor
+        zs = np.asarray(zs, float).reshape(-1, 2)
+        empty = np.isnan(zs[:, 0])
+        pm, pfa = s.p_miss, s.false_alarm_prob
+        out = np.empty((len(zs), len(pred.inside)))
+        with np.errstate(divide="ignore"):
+            log_empty_in = math.log(pm * (1.0 - pfa)) if pm > 0.0 else -np.inf
+            out[empty] = np.where(pred.inside, log_empty_in, math.log1p(-pfa))[None, :]
+            if np.any(~empty):
+                d = zs[~empty, None, :] - pred.bearing[None, :, :]
+                r2 = np.einsum("bnk,bnk->bn", d, d)
+                log_gauss = -0.5 * r2 / s.sigma**2 - math.log(2.0 * math.pi * s.sigma**2)
+                log_det = math.log1p(-pm) + log_gauss
+                if pfa > 0.0:
+                    log_fa = math.log(pfa) + s.clutter_log_density
+                    log_in = np.logaddexp(log_det, (math.log(pm) if pm > 0 else -np.inf) + log_fa)
+                    out[~empty] = np.where(pred.inside[None, :], log_in, log_fa)
+                else:
+                    out[~empty] = np.where(pred.inside[None, :], log_det, -np.inf)
+        return out
+
+    def log_likelihood(self, z: np.ndarray | None, positions: np.ndarray) -> np.ndarray:
+        """log p(z | x) (N,) of one observation (``None`` = looked, saw nothing)."""
+        zs = np.full((1, 2), np.nan) if z is None else np.asarray(z, float).reshape(1, 2)
+        return self.log_likelihood_many(self.predict(positions), zs)[0]
+
+    def sample_many(
+        self, pred: Prediction, weights: np.ndarray, uniforms: np.ndarray, normals: np.ndarray
+    ) -> np.ndarray:
+        """Draw B observations from eq. (11) (B, 2) (NaN rows = empty) given particle weights
+        (B, N) (rows normalised), ``uniforms`` (B, 5) in [0, 1) and ``normals`` (B, 2).
+
+        The draws are a deterministic function of the random numbers, so the planner can share
+        them across candidates (common random numbers): the particle is picked by inverting the
+        weight CDF with ``uniforms[:, 0]``, missed if ``uniforms[:, 1] < P_miss``; without the
+        target a clutter detection appears if ``uniforms[:, 2] < false_alarm_prob``.
+        """
+        s = self.sensor
+        w = np.atleast_2d(np.asarray(weights, float))
+        u = np.atleast_2d(np.asarray(uniforms, float))
+        cdf = np.cumsum(w, axis=1)
+        target = u[:, 0] * cdf[:, -1]
+        idx = np.minimum((cdf < target[:, None]).sum(axis=1), w.shape[1] - 1)
+        detected = pred.inside[idx] & (u[:, 1] >= s.p_miss)
+        z = np.full((len(w), 2), np.nan)
+        z[detected] = pred.bearing[idx[detected]] + s.sigma * np.asarray(normals)[detected]
+        clutter = ~detected & (u[:, 2] < s.false_alarm_prob)
+        if np.any(clutter):
+            lo, hi = s.bearing_lo, s.bearing_hi
+            z[clutter] = lo + u[clutter, 3:5] * (hi - lo)
+        return z
+
+    def sample(
+        self, positions: np.ndarray, weights: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray | None:
+        """One observation drawn from p(Z) = sum_i w_i p(Z | x_i) (eq. 11); None = empty."""
+        w = np.asarray(weights, float)
+        z = self.sample_many(
+            self.predict(positions),
+            w / w.sum(),
+            rng.random((1, N_UNIFORMS)),
+            rng.standard_normal((1, 2)),
+        )[0]
+        return None if np.isnan(z[0]) else z

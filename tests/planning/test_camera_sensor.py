@@ -1,0 +1,108 @@
+"""Camera sensor model of eq. (18): sampler vs likelihood, footprint outside the turn."""
+
+import math
+
+import numpy as np
+import pytest
+
+from camera.geometry import CameraModel, Pose
+from companion.planning.platform import CoordinatedTurn, PlatformState, bank_angle
+from companion.tracking.camera_sensor import CameraSensor
+
+CAM = CameraModel(640, 480, hfov_rad=math.radians(24.0))
+LEVEL = Pose(np.array([0.0, 0.0, -150.0]), 0.0, 0.0, 0.0)
+
+
+def _binom_ok(count: int, n: int, p: float) -> bool:
+    sd = math.sqrt(n * p * (1 - p))
+    return abs(count - n * p) <= 4.5 * sd + 1e-9
+
+
+@pytest.mark.parametrize("pfa", [0.0, 0.2])
+def test_sampler_empty_frequency_matches_likelihood(pfa):
+    sensor = CameraSensor(CAM, p_miss=0.1, false_alarm_prob=pfa).at(LEVEL)
+    rng = np.random.default_rng(1)
+    inside_pt = np.array([[5.0, -3.0]])
+    outside_pt = np.array([[200.0, 0.0]])
+    assert sensor.predict(inside_pt).inside[0] and not sensor.predict(outside_pt).inside[0]
+    n = 4000
+    for pts in (inside_pt, outside_pt):
+        z = [sensor.sample(pts, np.ones(1), rng) for _ in range(n)]
+        empties = sum(v is None for v in z)
+        p_empty = math.exp(sensor.log_likelihood(None, pts)[0])
+        assert _binom_ok(empties, n, p_empty)
+    # eq. (18) values
+    assert math.exp(sensor.log_likelihood(None, inside_pt)[0]) == pytest.approx(0.1 * (1 - pfa))
+    assert math.exp(sensor.log_likelihood(None, outside_pt)[0]) == pytest.approx(1 - pfa)
+
+
+def test_detected_bearing_is_gaussian_about_prediction():
+    sensor = CameraSensor(CAM, p_miss=0.1, sigma_rad=math.radians(2.5)).at(LEVEL)
+    rng = np.random.default_rng(2)
+    pt = np.array([[10.0, 8.0]])
+    zs = np.array(
+        [z for z in (sensor.sample(pt, np.ones(1), rng) for _ in range(3000)) if z is not None]
+    )
+    b = sensor.predict(pt).bearing[0]
+    assert np.allclose(zs.mean(axis=0), b, atol=4 * math.radians(2.5) / math.sqrt(len(zs)))
+    assert np.std(zs, axis=0) == pytest.approx([math.radians(2.5)] * 2, rel=0.1)
+    # likelihood integrates: density is (1 - P_miss) N(z; b, sigma^2) inside, 0 outside
+    ll = sensor.log_likelihood(b, np.vstack([pt, [[300.0, 0.0]]]))
+    assert math.exp(ll[0]) == pytest.approx(0.9 / (2 * math.pi * math.radians(2.5) ** 2))
+    assert ll[1] == -np.inf
+
+
+def test_sampler_mixture_picks_particles_by_weight():
+    sensor = CameraSensor(CAM, p_miss=0.0).at(LEVEL)
+    rng = np.random.default_rng(3)
+    pts = np.array([[0.0, 0.0], [300.0, 0.0]])  # inside, outside
+    n = 3000
+    det = sum(sensor.sample(pts, np.array([0.25, 0.75]), rng) is not None for _ in range(n))
+    assert _binom_ok(det, n, 0.25)
+
+
+def test_attitude_uncertainty_inflates_sigma_and_false_alarm_density():
+    s = CameraSensor(CAM, sigma_rad=0.03, attitude_sigma_rad=0.04)
+    assert s.sigma == pytest.approx(0.05)
+    posed = CameraSensor(CAM, p_miss=0.1, false_alarm_prob=0.1).at(LEVEL)
+    far = np.array([[400.0, 0.0]])
+    ll = posed.log_likelihood(np.array([0.0, 0.0]), far)[0]
+    area = np.prod(posed.sensor.bearing_hi - posed.sensor.bearing_lo)
+    assert math.exp(ll) == pytest.approx(0.1 / area)
+
+
+def test_batched_likelihood_matches_single():
+    posed = CameraSensor(CAM, p_miss=0.1, false_alarm_prob=0.05).at(
+        Pose(np.array([3.0, 4.0, -150.0]), 0.2, 0.0, 0.7)
+    )
+    rng = np.random.default_rng(4)
+    pts = rng.uniform(-60, 60, (200, 2))
+    zs = np.array([[np.nan, np.nan], [0.01, -0.02], [0.1, 0.1]])
+    many = posed.log_likelihood_many(posed.predict(pts), zs)
+    for b, z in enumerate(zs):
+        single = posed.log_likelihood(None if np.isnan(z[0]) else z, pts)
+        assert np.array_equal(many[b], single)
+
+
+@pytest.mark.parametrize("u", [0.2, -0.2])
+def test_footprint_lies_on_outside_of_turn(u):
+    model = CoordinatedTurn(0.2)
+    state = PlatformState(0.0, 0.0, 0.4, 20.0, 150.0)
+    roll = float(bank_angle(20.0, u))
+    pose = Pose(np.array([0.0, 0.0, -150.0]), roll, 0.0, state.yaw)
+    poly = CAM.footprint(pose).polygon
+    centroid = poly.mean(axis=0)
+    # turn centre: to the right of the heading for u > 0, to the left for u < 0
+    right = np.array([-np.sin(state.yaw), np.cos(state.yaw)])
+    centre = np.sign(u) * (20.0 / abs(u)) * right
+    assert np.linalg.norm(centroid - centre) > 20.0 / abs(u) + 0.5 * 150 * math.tan(abs(roll))
+    lateral = float(centroid @ right)
+    assert np.sign(lateral) == -np.sign(u)  # outside: opposite side to the turn centre
+    # the optical axis meets the ground h tan(phi) outside the track
+    centre_px = np.array([[(CAM.width - 1) / 2, (CAM.height - 1) / 2]])
+    ground, ok = CAM.back_project(pose, centre_px)
+    assert ok[0]
+    assert float(ground[0] @ right) == pytest.approx(-np.sign(u) * 150 * math.tan(abs(roll)))
+    # and the predicted path curves toward the centre
+    r = model.rollout(state, np.full((1, 5), u), 1.0)
+    assert np.sign(np.array([r.north[0, -1], r.east[0, -1]]) @ right) == np.sign(u)
