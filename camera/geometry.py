@@ -387,13 +387,14 @@ class CameraModel:
         return ground, valid
 
     # ---- footprint ----------------------------------------------------------------------------
-    def footprint(self, pose: Pose) -> Footprint:
-        """The ground polygon seen by the camera (see the module docstring for clipping)."""
+    def footprint(self, pose: Pose, max_range_m: float | None = None) -> Footprint:
+        """The ground polygon seen by the camera (see the module docstring for clipping);
+        ``max_range_m`` overrides ``footprint_max_range_m``."""
         alt = pose.altitude_m
         if alt <= 0.0:
             return Footprint(np.zeros((0, 2)), True)
         R, C = self.world_to_camera(pose)
-        rmax = self.footprint_max_range_m
+        rmax = self.footprint_max_range_m if max_range_m is None else float(max_range_m)
         poly = np.hstack([self._border_norm, np.ones((len(self._border_norm), 1))])
         n_down = R[:, 2]  # world down axis in camera coordinates: d_z = n_down . ray
         delta = min(0.5, alt / (2.0 * rmax))
