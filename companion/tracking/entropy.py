@@ -1,0 +1,322 @@
+"""Entropy (nats) of the continuous filtering density (13) built from a particle set.
+
+Every estimator has one signature::
+
+    estimator(prev, predicted, loglik, motion, dt, loglik_fn=None) -> float
+
+``prev`` is the filtering set at k-1 (positions, weights ``w_{k-1}``), ``predicted`` the set after
+``motion.sample`` (positions ``x_k``, predicted weights), ``loglik`` is ``log p(z_k | x_k)`` at the
+predicted positions, ``motion``/``dt`` give ``p(x_k | x_{k-1})``, and ``loglik_fn`` (optional)
+evaluates ``log p(z_k | x)`` anywhere, which only ``quadrature`` uses. The density is
+
+    p(x) = p(z_k | x) sum_j w_{k-1}^j p(x | x_{k-1}^j) / p(z_k | z_1..k-1).        (13)
+
+Estimators (``ESTIMATORS``):
+- ``piecewise-linear``: the paper's: f(x_i) of (14) at the particles, linear interpolation over the
+  sorted particles (1-D) or a Delaunay triangulation (2-D), zero-valued virtual particles at the
+  motion model's 3-sigma radius, exact integral of -p log p on each element, normalised.
+- ``boers``: Boers, Driessen, Bagchi, Mandal (2010): the particles as importance samples of (13).
+- ``kde``: weighted Gaussian kernel density (Silverman bandwidth), resubstitution entropy.
+- ``quadrature`` (default): (13) evaluated exactly on a uniform grid over the posterior's support,
+  trapezoid rule (spectrally accurate for smooth densities); where such a grid does not fit the node
+  budget (spread or far-apart multi-modal clouds) or no ``loglik_fn`` is given it falls back to
+  ``boers``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+from scipy.spatial import Delaunay, cKDTree
+
+from companion.tracking.motion import MotionModel, isotropic_mixture_log_density
+from companion.tracking.particles import ParticleSet, log_sum_exp, normalize_log_weights
+
+LogLikFn = Callable[[np.ndarray], np.ndarray]
+
+
+class EntropyEstimator(Protocol):
+    def __call__(
+        self,
+        prev: ParticleSet,
+        predicted: ParticleSet,
+        loglik: np.ndarray,
+        motion: MotionModel,
+        dt: float,
+        loglik_fn: LogLikFn | None = None,
+    ) -> float: ...
+
+
+def log_f_at(
+    points: np.ndarray,
+    prev: ParticleSet,
+    motion: MotionModel,
+    dt: float,
+    loglik: np.ndarray,
+    method: str = "auto",
+) -> np.ndarray:
+    """``log f`` of eq. (14) at ``points``: ``loglik + log sum_j w_j p(x | x_j)`` (w normalised)."""
+    prior = motion.mixture_log_density(
+        points, prev.positions, normalize_log_weights(prev.log_weights), dt, method
+    )
+    with np.errstate(invalid="ignore"):
+        out = np.asarray(loglik, float) + prior
+    return np.where(np.isnan(out), -np.inf, out)
+
+
+# ---------------------------------------------------------------------------------------------
+# exact element integrals of -f log f for piecewise-linear f (values scaled to max 1)
+
+
+def _xlogx(u: np.ndarray) -> np.ndarray:
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(u > 0, u * np.log(np.where(u > 0, u, 1.0)), 0.0)
+
+
+def _phi1(u: np.ndarray) -> np.ndarray:
+    """Antiderivative of -u log u: -(u^2/2) log u + u^2/4."""
+    return -0.5 * u * _xlogx(u) + 0.25 * u * u
+
+
+def _phi2(u: np.ndarray) -> np.ndarray:
+    """Second antiderivative of -u log u: -(u^3/6) log u + 5 u^3 / 36."""
+    return -(u * u / 6.0) * _xlogx(u) + (5.0 / 36.0) * u**3
+
+
+def _dd_phi1(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Divided difference ``phi1[a, b]`` = mean of -u log u over the segment, stable when a ~ b."""
+    d = b - a
+    close = np.abs(d) <= 1e-6 * np.maximum(np.maximum(a, b), 1e-300)
+    safe = np.where(close, 1.0, d)
+    m = 0.5 * (a + b)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        series = -_xlogx(m) - np.where(m > 0, d * d / (24.0 * np.where(m > 0, m, 1.0)), 0.0)
+    return np.where(close, series, (_phi1(b) - _phi1(a)) / safe)
+
+
+def _dd_phi2(v: np.ndarray) -> np.ndarray:
+    """``phi2[a, b, c]`` for rows of ``v (T, 3)``: half the mean of -u log u over the triangle."""
+    s = np.sort(v, axis=1)
+    a, b, c = s[:, 0], s[:, 1], s[:, 2]
+    top = np.maximum(c, 1e-300)
+    spread = c - a
+    tight = spread <= 1e-4 * top
+    m = (a + b + c) / 3.0
+    var = ((a - m) ** 2 + (b - m) ** 2 + (c - m) ** 2) / 12.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        series = 0.5 * (-_xlogx(m) - np.where(m > 0, var / (2.0 * np.where(m > 0, m, 1.0)), 0.0))
+
+    def dd1(x: np.ndarray, y: np.ndarray) -> np.ndarray:  # phi2[x, y] (phi2' = phi1)
+        d = y - x
+        close = d <= 1e-6 * top
+        mid = 0.5 * (x + y)
+        return np.where(close, _phi1(mid), (_phi2(y) - _phi2(x)) / np.where(close, 1.0, d))
+
+    full = (dd1(b, c) - dd1(a, b)) / np.where(tight, 1.0, spread)
+    return np.where(tight, series, full)
+
+
+def _entropy_linear_1d(x: np.ndarray, f: np.ndarray) -> float:
+    """Entropy of the normalised piecewise-linear interpolant of ``f`` at sorted nodes ``x``."""
+    h = np.diff(x)
+    fa, fb = f[:-1], f[1:]
+    z = float(np.sum(h * 0.5 * (fa + fb)))
+    j = float(np.sum(h * _dd_phi1(fa, fb)))
+    return j / z + math.log(z)
+
+
+def _entropy_linear_2d(tri_pts: np.ndarray, tri_f: np.ndarray) -> float:
+    """Same on triangles: ``tri_pts (T, 3, 2)``, vertex values ``tri_f (T, 3)``."""
+    e1 = tri_pts[:, 1] - tri_pts[:, 0]
+    e2 = tri_pts[:, 2] - tri_pts[:, 0]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    z = float(np.sum(area * tri_f.sum(axis=1) / 3.0))
+    j = float(np.sum(2.0 * area * _dd_phi2(tri_f)))
+    return j / z + math.log(z)
+
+
+def _virtual_particles(x: np.ndarray, r: float, directions: int = 8) -> np.ndarray:
+    """Points at distance ``r`` from the particles that are at least ``r`` from every particle."""
+    d = x.shape[1]
+    if d == 1:
+        cand = np.concatenate([x - r, x + r])
+    else:
+        ang = 2.0 * np.pi * np.arange(directions) / directions
+        ring = r * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+        cand = (x[:, None, :] + ring[None, :, :]).reshape(-1, 2)
+    dist, _ = cKDTree(x).query(cand, k=1)
+    return cand[dist >= r * (1.0 - 1e-9)]
+
+
+def piecewise_linear(
+    prev: ParticleSet,
+    predicted: ParticleSet,
+    loglik: np.ndarray,
+    motion: MotionModel,
+    dt: float,
+    loglik_fn: LogLikFn | None = None,
+) -> float:
+    """The paper's estimator, eqs. (13)-(14) (see the module docstring)."""
+    x = predicted.positions
+    lf = log_f_at(x, prev, motion, dt, loglik)
+    if not np.any(np.isfinite(lf)):
+        return float("nan")
+    f = np.exp(np.maximum(lf - np.max(lf), -700.0))
+    virt = _virtual_particles(x, motion.radius(dt))
+    nodes = np.vstack([x, virt])
+    vals = np.concatenate([f, np.zeros(len(virt))])
+    if x.shape[1] == 1:
+        order = np.argsort(nodes[:, 0], kind="stable")
+        return _entropy_linear_1d(nodes[order, 0], vals[order])
+    tri = Delaunay(nodes).simplices
+    return _entropy_linear_2d(nodes[tri], vals[tri])
+
+
+def boers(
+    prev: ParticleSet,
+    predicted: ParticleSet,
+    loglik: np.ndarray,
+    motion: MotionModel,
+    dt: float,
+    loglik_fn: LogLikFn | None = None,
+) -> float:
+    """Boers et al. (2010):
+    ``H = log sum_i w~_i p(z|x_i) - sum_i w_i log(p(z|x_i) sum_j w_j p(x_i|x_j))``
+    with predicted weights ``w~`` and posterior weights ``w``."""
+    lw_pred = normalize_log_weights(predicted.log_weights)
+    with np.errstate(invalid="ignore"):
+        lpost = lw_pred + loglik
+    log_c = log_sum_exp(lpost)
+    if not np.isfinite(log_c):
+        return float("nan")
+    w = np.exp(lpost - log_c)
+    lf = log_f_at(predicted.positions, prev, motion, dt, loglik)
+    use = w > 0
+    return float(log_c - np.sum(w[use] * lf[use]))
+
+
+@dataclass(frozen=True)
+class KernelDensity:
+    """Weighted Gaussian KDE of the posterior particles with Silverman's bandwidth (full covariance,
+    ESS in place of N), resubstitution entropy ``-sum_i w_i log p_hat(x_i)``."""
+
+    bandwidth_scale: float = 1.0
+
+    def __call__(
+        self,
+        prev: ParticleSet,
+        predicted: ParticleSet,
+        loglik: np.ndarray,
+        motion: MotionModel,
+        dt: float,
+        loglik_fn: LogLikFn | None = None,
+    ) -> float:
+        with np.errstate(invalid="ignore"):
+            post = ParticleSet(predicted.positions, predicted.log_weights + loglik)
+        if not np.any(np.isfinite(post.log_weights)):
+            return float("nan")
+        post = post.normalized()
+        d = post.dim
+        cov = post.cov() + 1e-12 * np.eye(d)
+        ess = post.ess()
+        h = self.bandwidth_scale * (4.0 / ((d + 2.0) * ess)) ** (1.0 / (d + 4.0))
+        chol = np.linalg.cholesky(cov)
+        y = np.linalg.solve(chol, post.positions.T).T  # whitened: kernel h^2 I
+        logp = isotropic_mixture_log_density(y, y, post.log_weights, h * h)
+        logp -= float(np.sum(np.log(np.diag(chol))))
+        w = post.weights()
+        return float(-np.sum(w * logp))
+
+
+@dataclass(frozen=True)
+class GridQuadrature:
+    """Eq. (13) evaluated exactly (mixture sum and ``loglik_fn``) on a uniform grid covering the
+    posterior's support, integrated by the trapezoid rule.
+
+    The support is the box around the particles whose posterior weight exceeds ``weight_floor``
+    times the largest, padded by ``pad_sigmas`` local scales ``s = min(motion sigma, smallest
+    posterior standard deviation)``. The spacing is ``spacing * s``, coarsened up to ``s`` when the
+    grid would exceed ``max_nodes``; if even that does not fit, or ``loglik_fn`` is None, the result
+    is ``boers``. A smooth density is integrated to near machine precision at spacing s/2.
+    """
+
+    spacing: float = 0.5
+    pad_sigmas: float = 2.0
+    weight_floor: float = 1e-9
+    max_nodes: tuple[int, int] = (4000, 900)  # for d = 1, 2
+
+    def grid(
+        self, predicted: ParticleSet, loglik: np.ndarray, motion: MotionModel, dt: float
+    ) -> tuple[np.ndarray, float] | None:
+        """``(nodes (M, d), cell size)`` or None when no grid fits the budget."""
+        with np.errstate(invalid="ignore"):
+            lpost = normalize_log_weights(predicted.log_weights + loglik)
+        post = ParticleSet(predicted.positions, lpost)
+        keep = lpost >= np.max(lpost) + math.log(self.weight_floor)
+        pts = predicted.positions[keep]
+        d = post.dim
+        eig = np.linalg.eigvalsh(np.atleast_2d(post.cov()))
+        s = min(motion.sigma(dt), math.sqrt(max(float(eig[0]), 1e-24)))
+        if not s > 0.0:
+            return None
+        lo = pts.min(axis=0) - self.pad_sigmas * s
+        hi = pts.max(axis=0) + self.pad_sigmas * s
+        budget = self.max_nodes[min(d, 2) - 1]
+        h = self.spacing * s
+        count = np.ceil((hi - lo) / h) + 1
+        if np.prod(count) > budget:
+            h = float(np.prod(hi - lo) / budget) ** (1.0 / d) * 1.05
+            if h > s:
+                return None
+            count = np.ceil((hi - lo) / h) + 1
+        axes = [lo[k] + h * np.arange(int(count[k])) for k in range(d)]
+        mesh = np.meshgrid(*axes, indexing="ij")
+        return np.stack([m.ravel() for m in mesh], axis=1), float(h)
+
+    def __call__(
+        self,
+        prev: ParticleSet,
+        predicted: ParticleSet,
+        loglik: np.ndarray,
+        motion: MotionModel,
+        dt: float,
+        loglik_fn: LogLikFn | None = None,
+    ) -> float:
+        if loglik_fn is None or not np.any(np.isfinite(loglik)):
+            return boers(prev, predicted, loglik, motion, dt)
+        g = self.grid(predicted, loglik, motion, dt)
+        if g is None:
+            return boers(prev, predicted, loglik, motion, dt)
+        nodes, h = g
+        lf = log_f_at(nodes, prev, motion, dt, loglik_fn(nodes))
+        top = float(np.max(lf))
+        if not np.isfinite(top):
+            return boers(prev, predicted, loglik, motion, dt)
+        rel = np.maximum(lf - top, -700.0)
+        f = np.exp(rel)
+        z = float(np.sum(f))
+        cell = h ** nodes.shape[1]
+        return float(-np.sum(f * rel) / z + math.log(z * cell))
+
+
+ESTIMATORS: dict[str, EntropyEstimator] = {
+    "quadrature": GridQuadrature(),
+    "piecewise-linear": piecewise_linear,
+    "boers": boers,
+    "kde": KernelDensity(),
+}
+DEFAULT_ESTIMATOR = "quadrature"
+
+
+def get_estimator(name: str = DEFAULT_ESTIMATOR) -> EntropyEstimator:
+    """The registered estimator ``name`` (ValueError naming the known ones otherwise)."""
+    try:
+        return ESTIMATORS[name]
+    except KeyError:
+        raise ValueError(
+            f"unknown entropy estimator {name!r} (known: {', '.join(ESTIMATORS)})"
+        ) from None

@@ -1,0 +1,115 @@
+"""Sequential importance resampling particle filter with log-domain weights.
+
+``predict(dt)`` resamples first when the policy asks (so that after ``update`` the weighted
+posterior stays index-aligned with its predicted particles, which the entropy estimators need), then
+moves the particles with the motion model; ``update(sensor, z)`` adds ``log p(z | x)`` to the
+log-weights.
+
+Recovery (never a crash, never a NaN estimate), counted in ``recoveries``:
+- a NaN or +inf log-likelihood entry is treated as impossible (``-inf``) for that particle
+  (``recoveries["nan_likelihood"]`` counts updates where it happened);
+- if every posterior weight vanishes (all ``-inf``: the observation is impossible under every
+  particle) the observation is rejected and the predicted weights are kept
+  (``recoveries["all_weights_zero"]``);
+- a NaN position after prediction (a broken motion model) is replaced by its pre-move position
+  (``recoveries["nan_position"]``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.tracking.entropy import DEFAULT_ESTIMATOR, EntropyEstimator, get_estimator
+from companion.tracking.motion import MotionModel
+from companion.tracking.particles import ParticleSet, normalize_log_weights
+from companion.tracking.resampling import EssPolicy
+from companion.tracking.sensors import Observation, SensorModel
+
+
+@dataclass
+class ParticleFilter:
+    """SIR filter state: the current set plus what eq. (13) needs from the last step."""
+
+    motion: MotionModel
+    rng: np.random.Generator
+    particles: ParticleSet
+    policy: EssPolicy = field(default_factory=EssPolicy)
+    prev: ParticleSet | None = None
+    predicted: ParticleSet | None = None
+    last_loglik: np.ndarray | None = None
+    last_dt: float | None = None
+    last_sensor: SensorModel | None = None
+    last_z: Observation = None
+    resample_count: int = 0
+    recoveries: dict[str, int] = field(
+        default_factory=lambda: {"nan_likelihood": 0, "all_weights_zero": 0, "nan_position": 0}
+    )
+
+    @classmethod
+    def from_prior(
+        cls,
+        motion: MotionModel,
+        rng: np.random.Generator,
+        positions: np.ndarray,
+        policy: EssPolicy | None = None,
+    ) -> ParticleFilter:
+        """A filter whose initial set is ``positions`` with equal weights."""
+        return cls(motion, rng, ParticleSet(positions), policy or EssPolicy())
+
+    def predict(self, dt: float) -> ParticleSet:
+        """Resample if the policy says so, then move every particle by ``motion.sample``."""
+        self.prev = self.particles
+        current, resampled = self.policy.apply(self.particles, self.rng)
+        self.resample_count += int(resampled)
+        moved = self.motion.sample(current.positions, dt, self.rng)
+        bad = ~np.all(np.isfinite(moved), axis=1)
+        if np.any(bad):
+            moved[bad] = current.positions[bad]
+            self.recoveries["nan_position"] += 1
+        self.particles = ParticleSet(moved, normalize_log_weights(current.log_weights))
+        self.predicted = self.particles
+        self.last_dt = float(dt)
+        self.last_loglik = None
+        return self.particles
+
+    def update(self, sensor: SensorModel, z: Observation) -> ParticleSet:
+        """Weight by ``p(z | x)``; ``z=None`` is the empty observation (recovery rules above)."""
+        ll = np.asarray(sensor.log_likelihood(z, self.particles.positions), float)
+        bad = np.isnan(ll) | (ll == np.inf)
+        if np.any(bad):
+            ll = np.where(bad, -np.inf, ll)
+            self.recoveries["nan_likelihood"] += 1
+        new = self.particles.log_weights + ll
+        if not np.any(np.isfinite(new)):
+            self.recoveries["all_weights_zero"] += 1
+            ll = np.zeros_like(ll)
+            new = self.particles.log_weights.copy()
+        self.particles = ParticleSet(self.particles.positions, normalize_log_weights(new))
+        self.last_loglik = ll
+        self.last_sensor = sensor
+        self.last_z = z
+        return self.particles
+
+    def entropy(self, estimator: str | EntropyEstimator = DEFAULT_ESTIMATOR) -> float:
+        """Entropy (nats) of eq. (13) for the last predict + update (NaN before the first one)."""
+        if self.prev is None or self.predicted is None or self.last_dt is None:
+            return float("nan")
+        est = get_estimator(estimator) if isinstance(estimator, str) else estimator
+        ll = self.last_loglik
+        fn = None
+        if ll is None:  # predicted only: the entropy of the prediction (uninformative observation)
+            ll = np.zeros(self.predicted.n)
+            fn = lambda x: np.zeros(len(x))  # noqa: E731
+        elif self.last_sensor is not None:
+            sensor, z = self.last_sensor, self.last_z
+            if self.recoveries["all_weights_zero"] and not np.any(ll):
+                fn = lambda x: np.zeros(len(x))  # noqa: E731  (observation rejected)
+            else:
+                fn = lambda x: sensor.log_likelihood(z, x)  # noqa: E731
+        return float(est(self.prev, self.predicted, ll, self.motion, self.last_dt, fn))
+
+    def estimate(self) -> tuple[np.ndarray, np.ndarray]:
+        """Weighted mean ``(d,)`` and covariance ``(d, d)``; always finite."""
+        return self.particles.mean(), self.particles.cov()

@@ -1,0 +1,99 @@
+"""Resampling schemes: plain functions from normalised weights ``(N,)`` to ancestor indices.
+
+All four are unbiased: the expected number of offspring of particle ``i`` is ``N w_i``. Systematic
+has the lowest variance for its cost and is the default (DESIGN.md). ``EssPolicy`` decides when.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+
+from companion.tracking.particles import ParticleSet
+
+
+def _inverse_cdf(weights: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Indices ``i`` with ``cumsum(w)[i-1] <= u < cumsum(w)[i]`` for sorted ``u`` in [0, 1)."""
+    c = np.cumsum(weights)
+    c /= c[-1]
+    return np.minimum(np.searchsorted(c, u, side="right"), len(weights) - 1)
+
+
+def systematic(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One uniform offset, N evenly spaced points: ``u_k = (k + U) / N``."""
+    n = len(weights)
+    return _inverse_cdf(np.asarray(weights, float), (np.arange(n) + rng.random()) / n)
+
+
+def stratified(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One uniform per stratum: ``u_k = (k + U_k) / N``."""
+    n = len(weights)
+    return _inverse_cdf(np.asarray(weights, float), (np.arange(n) + rng.random(n)) / n)
+
+
+def multinomial(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """N independent draws from the categorical distribution (sorted uniforms)."""
+    n = len(weights)
+    return _inverse_cdf(np.asarray(weights, float), np.sort(rng.random(n)))
+
+
+def residual(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``floor(N w_i)`` deterministic copies, the rest drawn multinomially from the residuals."""
+    w = np.asarray(weights, float)
+    w = w / w.sum()
+    n = len(w)
+    counts = np.floor(n * w).astype(int)
+    idx = np.repeat(np.arange(n), counts)
+    rest = n - len(idx)
+    if rest > 0:
+        resid = n * w - counts
+        u = np.sort(rng.random(rest))
+        idx = np.concatenate([idx, _inverse_cdf(resid, u)])
+    return idx
+
+
+SCHEMES: dict[str, Callable[[np.ndarray, np.random.Generator], np.ndarray]] = {
+    "systematic": systematic,
+    "stratified": stratified,
+    "residual": residual,
+    "multinomial": multinomial,
+}
+
+
+def resample(ps: ParticleSet, rng: np.random.Generator, scheme: str = "systematic") -> ParticleSet:
+    """A new equally weighted set drawn from ``ps`` with the named scheme."""
+    try:
+        fn = SCHEMES[scheme]
+    except KeyError:
+        raise ValueError(
+            f"unknown resampling scheme {scheme!r} (known: {', '.join(SCHEMES)})"
+        ) from None
+    idx = fn(ps.weights(), rng)
+    return ParticleSet(ps.positions[idx], np.full(ps.n, -np.log(ps.n)))
+
+
+@dataclass(frozen=True)
+class EssPolicy:
+    """Resample when ``ESS < threshold * N`` (threshold 1 = every step, 0 = never)."""
+
+    threshold: float = 0.5
+    scheme: str = "systematic"
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.threshold <= 1.0:
+            raise ValueError(f"ESS threshold must be in [0, 1], got {self.threshold}")
+        if self.scheme not in SCHEMES:
+            raise ValueError(f"unknown resampling scheme {self.scheme!r}")
+
+    def should_resample(self, ps: ParticleSet) -> bool:
+        if self.threshold >= 1.0:
+            return True
+        return ps.ess() < self.threshold * ps.n
+
+    def apply(self, ps: ParticleSet, rng: np.random.Generator) -> tuple[ParticleSet, bool]:
+        """``(set, resampled?)``: the set resampled if the policy says so, else unchanged."""
+        if self.should_resample(ps):
+            return resample(ps, rng, self.scheme), True
+        return ps, False
