@@ -1,0 +1,207 @@
+"""Batched piecewise-linear entropy (eqs. 13-14) for many value columns on one triangulation.
+
+The planner's fast mode evaluates the paper's estimator for every candidate x observation-sample
+column at once: the particles of a horizon step (shared by all columns) and zero-valued virtual
+particles at the motion model's 3-sigma radius are triangulated once (Delaunay), and each column
+brings its own vertex values ``f(x_i)`` (eq. 14). For a linear ``f`` on a triangle of area ``A``
+with vertex values ``a, b, c``, ``int f log f dA = 2 A G[a, b, c]``, the second divided difference
+of ``G(f) = f^3 log f / 6 - 5 f^3 / 36`` (``G'' = f log f``). Divided differences cancel badly when
+values are close, so nearly-equal pairs use a midpoint series and nearly-equal triples a Taylor
+expansion about their mean (both exact to ~1e-12 relative); ``triangle_xlogx_reference`` is the
+adaptive-quadrature reference the tests compare against.
+
+Then ``H = log Z - (1/Z) sum_T int_T f log f`` with ``Z = sum_T A (a + b + c) / 3``, the entropy
+(nats) of the density ``f / Z``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import Delaunay, cKDTree
+
+PAIR_TOL = 1e-3  # |x - y| <= PAIR_TOL * max(x, y): first divided difference by series
+TRIPLE_TOL = 0.05  # (hi - lo) <= TRIPLE_TOL * hi: whole triangle by Taylor series
+GENERIC_TOL = 1e-4  # |(a-b)(b-c)(c-a)| > GENERIC_TOL (a+b+c)^3: symmetric closed form
+VIRTUAL_PER_PARTICLE = 8
+
+
+@dataclass(frozen=True)
+class Triangulation:
+    """Delaunay triangles over ``n_real`` particles followed by virtual (zero-valued) points.
+
+    ``simplices`` (K, 3) index into ``points``; triangles made only of virtual points are dropped
+    (they contribute nothing); ``area`` (K,).
+    """
+
+    points: np.ndarray
+    simplices: np.ndarray
+    area: np.ndarray
+    n_real: int
+
+
+def virtual_points(positions: np.ndarray, radius: float) -> np.ndarray:
+    """Zero-value points on circles of ``radius`` about each particle, kept only where no particle
+    is nearer than ``radius`` (the density there is below the 3-sigma level), thinned to one per
+    ``radius`` grid cell."""
+    p = np.asarray(positions, float).reshape(-1, 2)
+    ang = 2.0 * np.pi * np.arange(VIRTUAL_PER_PARTICLE) / VIRTUAL_PER_PARTICLE
+    ring = radius * np.column_stack([np.cos(ang), np.sin(ang)])
+    cand = (p[:, None, :] + ring[None, :, :]).reshape(-1, 2)
+    d, _ = cKDTree(p).query(cand, k=1)
+    cand = cand[d >= radius * (1.0 - 1e-9)]
+    if len(cand) == 0:
+        return cand
+    cell = np.floor(cand / radius).astype(np.int64)
+    _, first = np.unique(cell, axis=0, return_index=True)
+    return cand[np.sort(first)]
+
+
+def triangulate(positions: np.ndarray, radius: float) -> Triangulation:
+    """Triangulation of particles (N, 2) plus virtual points at ``radius``."""
+    p = np.asarray(positions, float).reshape(-1, 2)
+    v = virtual_points(p, radius)
+    pts = np.vstack([p, v])
+    n = len(p)
+    if len(pts) < 3:
+        return Triangulation(pts, np.zeros((0, 3), int), np.zeros(0), n)
+    tri = Delaunay(pts)
+    s = tri.simplices
+    s = s[(s < n).any(axis=1)]
+    a, b, c = pts[s[:, 0]], pts[s[:, 1]], pts[s[:, 2]]
+    area = 0.5 * np.abs(
+        (b[:, 0] - a[:, 0]) * (c[:, 1] - a[:, 1]) - (b[:, 1] - a[:, 1]) * (c[:, 0] - a[:, 0])
+    )
+    keep = area > 0.0
+    return Triangulation(pts, s[keep], area[keep], n)
+
+
+def _g(x: np.ndarray) -> np.ndarray:
+    """G(x) = x^3 log x / 6 - 5 x^3 / 36, G(0) = 0."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lx = np.where(x > 0.0, np.log(np.where(x > 0.0, x, 1.0)), 0.0)
+    x3 = x * x * x
+    return x3 * (lx / 6.0 - 5.0 / 36.0)
+
+
+def _dd1(x: np.ndarray, y: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
+    """First divided difference G[x, y] for x <= y (arrays of one shape)."""
+    h = y - x
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = (gy - gx) / h
+    close = h <= PAIR_TOL * y
+    if np.any(close):
+        m = 0.5 * (x[close] + y[close])
+        hc = h[close]
+        pos = m > 0.0
+        lm = np.log(np.where(pos, m, 1.0))
+        g1 = m * m * (0.5 * lm - 0.25)  # G'(m)
+        g3 = np.where(pos, lm + 1.0, 0.0)  # G'''(m), multiplied by h^2 = 0 when m = 0
+        out[close] = np.where(pos, g1 + hc * hc / 24.0 * g3, 0.0)
+    return out
+
+
+def _triangle_xlogx_stable(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Sorted divided differences with series fallbacks (1-D arrays)."""
+    lo = np.minimum(np.minimum(a, b), c)
+    hi = np.maximum(np.maximum(a, b), c)
+    mid = np.clip(a + b + c - lo - hi, lo, hi)
+    glo, gmid, ghi = _g(lo), _g(mid), _g(hi)
+    d_lm = _dd1(lo, mid, glo, gmid)
+    d_mh = _dd1(mid, hi, gmid, ghi)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = 2.0 * (d_mh - d_lm) / (hi - lo)
+    near = (hi - lo) <= TRIPLE_TOL * hi
+    if np.any(near):
+        aa, bb, cc = a[near], b[near], c[near]
+        m = (aa + bb + cc) / 3.0
+        pos = m > 0.0
+        ms = np.where(pos, m, 1.0)
+        da, db, dc = aa - m, bb - m, cc - m
+        p2 = da * da + db * db + dc * dc
+        p3 = da**3 + db**3 + dc**3
+        p4 = da**4 + db**4 + dc**4
+        h2, h3, h4 = p2 / 2.0, p3 / 3.0, (p2 * p2 / 2.0 + p4) / 4.0
+        val = ms * np.log(ms) + h2 / (12.0 * ms) - h3 / (60.0 * ms**2) + h4 / (180.0 * ms**3)
+        out[near] = np.where(pos, val, 0.0)
+    return out
+
+
+def triangle_xlogx(
+    a: np.ndarray,
+    b: np.ndarray,
+    c: np.ndarray,
+    ga: np.ndarray | None = None,
+    gb: np.ndarray | None = None,
+    gc: np.ndarray | None = None,
+) -> np.ndarray:
+    """``(1 / A) int_T f log f dA`` for linear f with vertex values a, b, c >= 0 (any shape).
+
+    Well-separated triples use the symmetric closed form
+    ``-2 (G(a)(b - c) + G(b)(c - a) + G(c)(a - b)) / ((a - b)(b - c)(c - a))`` (``G`` values may be
+    passed in, precomputed per vertex); the rest the stable sorted form.
+    """
+    a, b, c = (np.asarray(v, float) for v in np.broadcast_arrays(a, b, c))
+    shape = a.shape
+    a, b, c = a.reshape(-1), b.reshape(-1), c.reshape(-1)
+    ga = _g(a) if ga is None else np.asarray(ga, float).reshape(-1)
+    gb = _g(b) if gb is None else np.asarray(gb, float).reshape(-1)
+    gc = _g(c) if gc is None else np.asarray(gc, float).reshape(-1)
+    dab, dbc, dca = a - b, b - c, c - a
+    den = dab * dbc * dca
+    s = a + b + c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        out = -2.0 * (ga * dbc + gb * dca + gc * dab) / den
+    bad = np.abs(den) <= GENERIC_TOL * s * s * s
+    if np.any(bad):
+        ab, bb, cb = a[bad], b[bad], c[bad]
+        zeros = (ab == 0.0).astype(np.int8) + (bb == 0.0) + (cb == 0.0)
+        vb = np.zeros(len(ab))
+        two = zeros == 2  # (0, 0, m): 2 G(m) / m^2 = m log m / 3 - 5 m / 18
+        m = (ab + bb + cb)[two]
+        vb[two] = m * np.log(m) / 3.0 - 5.0 * m / 18.0
+        rest = zeros < 2
+        if np.any(rest):
+            vb[rest] = _triangle_xlogx_stable(ab[rest], bb[rest], cb[rest])
+        out[bad] = vb
+    return out.reshape(shape)
+
+
+def triangle_xlogx_reference(a: float, b: float, c: float) -> float:
+    """Reference: ``(1/A) int f log f`` by adaptive quadrature over barycentric coordinates."""
+    from scipy.integrate import dblquad
+
+    def integrand(l2: float, l1: float) -> float:
+        f = l1 * a + l2 * b + (1.0 - l1 - l2) * c
+        return f * math.log(f) if f > 0.0 else 0.0
+
+    val, _ = dblquad(integrand, 0.0, 1.0, 0.0, lambda l1: 1.0 - l1, epsabs=1e-13, epsrel=1e-11)
+    return 2.0 * val
+
+
+def entropy_columns(tri: Triangulation, log_values: np.ndarray) -> np.ndarray:
+    """Entropy (nats) of each column of the piecewise-linear density with log vertex values
+    ``log_values`` (n_real, B) at the real particles (virtual points are 0). -inf columns
+    (no mass at all) give NaN."""
+    lv = np.asarray(log_values, float)
+    if lv.ndim == 1:
+        lv = lv[:, None]
+    b = lv.shape[1]
+    if len(tri.simplices) == 0:
+        return np.full(b, np.nan)
+    mx = np.max(lv, axis=0)
+    ok = np.isfinite(mx)
+    vals = np.zeros((len(tri.points), b))
+    with np.errstate(invalid="ignore"):
+        vals[: tri.n_real] = np.exp(lv - np.where(ok, mx, 0.0)[None, :])
+    s = tri.simplices
+    gv = _g(vals)
+    fa, fb, fc = vals[s[:, 0]], vals[s[:, 1]], vals[s[:, 2]]
+    area = tri.area[:, None]
+    z = (area * (fa + fb + fc)).sum(axis=0) / 3.0
+    i = (area * triangle_xlogx(fa, fb, fc, gv[s[:, 0]], gv[s[:, 1]], gv[s[:, 2]])).sum(axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        h = np.log(z) - i / z
+    return np.where(ok & (z > 0), h, np.nan)

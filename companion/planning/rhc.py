@@ -1,0 +1,360 @@
+"""Receding-horizon entropy planner: eqs. (4) and (10), Algorithm 1.
+
+Candidates: ``N_u`` turn rates uniformly over ``[-u_max, u_max]``, each held for ``N_c`` steps of
+``dt`` over a horizon of ``T`` steps (``N_u ** ceil(T / N_c)`` sequences, searched exhaustively as
+in the paper). Each candidate's cost ``J = sum_i H(p(X_{k+i} | z_1..z_k, Z_{k+1}..Z_{k+i}))`` is
+estimated by the mean over ``N_s`` sampled observation sequences (eq. 10), with the 3-sigma bound
+``3 sigma_N / sqrt(N_s - 1)`` of section III-A; the planner also reports each candidate's
+probability of detection (the fraction of sampled sequences with at least one detection).
+
+Two modes compute the same estimator:
+
+- ``faithful``: Algorithm 1 to the letter, one simulated filter per candidate and sample:
+  predict, sample z (eq. 11), update, entropy (eqs. 13-14), resample, every step.
+- ``fast`` (default): the particles are propagated once per horizon step and shared by every
+  candidate and sample (common random numbers: the same particle noise and the same observation
+  uniforms for all candidates, which also shrinks the noise of cost differences); the filter keeps
+  weights instead of resampling inside the horizon; each step has one triangulation, one mixture sum
+  ``sum_j w_j p(x_i | x_j)`` as a matrix product for all weight columns, and all entropies as
+  one array operation. Columns that are provably identical (candidates sharing a control prefix,
+  samples that saw nothing from the same parent) are computed once.
+
+``adaptive``: draw further batches of samples until the best candidate's 3-sigma interval
+separates from the runner-up's or ``max_samples`` is reached (end of section III-A).
+
+Pure: no I/O; randomness comes from the ``numpy.random.Generator`` passed in.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from camera.geometry import Pose
+from companion.planning.pl_entropy import entropy_columns, triangulate
+from companion.planning.platform import CoordinatedTurn, PlatformState, Rollout
+from companion.tracking.camera_sensor import N_UNIFORMS, CameraSensor
+from companion.tracking.particles import normalize_log_weights
+from companion.tracking.resampling import systematic
+
+MODES = ("fast", "faithful")
+
+
+@dataclass(frozen=True)
+class RhcConfig:
+    """Planner settings (the paper's Simulation 4: N_u = 5, N_c = 3, T = 6, dt = 1 s)."""
+
+    n_u: int = 5
+    n_c: int = 3
+    horizon_steps: int = 6
+    dt_s: float = 1.0
+    n_samples: int = 20
+    mode: str = "fast"
+    adaptive: bool = False
+    max_samples: int = 100
+    sample_batch: int = 10
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.n_u < 1 or self.n_c < 1 or self.horizon_steps < 1:
+            raise ValueError("n_u, n_c and horizon_steps must be >= 1")
+        if self.n_samples < 2:
+            raise ValueError("n_samples must be >= 2 (the bound needs sigma_N / sqrt(N_s - 1))")
+        if not self.dt_s > 0.0:
+            raise ValueError("dt_s must be > 0")
+
+
+def candidate_controls(u_max: float, n_u: int, n_c: int, horizon_steps: int) -> np.ndarray:
+    """All control sequences (C, T): ``n_u`` rates over [-u_max, u_max], each held ``n_c`` steps."""
+    rates = np.linspace(-u_max, u_max, n_u) if n_u > 1 else np.zeros(1)
+    blocks = math.ceil(horizon_steps / n_c)
+    seqs = np.array(list(itertools.product(rates, repeat=blocks)), float).reshape(-1, blocks)
+    return np.repeat(seqs, n_c, axis=1)[:, :horizon_steps]
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Sampled costs: ``costs`` (C, S) = J^s per candidate and sample, ``step_entropy`` (C, S, T),
+    ``detected`` (C, S) at least one non-empty observation in the sampled sequence."""
+
+    costs: np.ndarray
+    step_entropy: np.ndarray
+    detected: np.ndarray
+
+    def concat(self, other: Evaluation) -> Evaluation:
+        return Evaluation(
+            np.concatenate([self.costs, other.costs], axis=1),
+            np.concatenate([self.step_entropy, other.step_entropy], axis=1),
+            np.concatenate([self.detected, other.detected], axis=1),
+        )
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The planner's answer: the chosen sequence plus every candidate's statistics."""
+
+    controls: np.ndarray  # (C, T) candidates
+    best: int
+    cost_mean: np.ndarray  # (C,)
+    cost_bound: np.ndarray  # (C,) 3-sigma bound of the mean (3 sigma_N / sqrt(N_s - 1))
+    p_detect: np.ndarray  # (C,)
+    step_entropy_mean: np.ndarray  # (C, T) predicted expected entropy per step
+    n_samples: int
+    rollout: Rollout
+
+    @property
+    def sequence(self) -> np.ndarray:
+        """The chosen control sequence (T,)."""
+        return self.controls[self.best]
+
+    @property
+    def u(self) -> float:
+        """The first control of the chosen sequence (applied, then re-planned)."""
+        return float(self.controls[self.best, 0])
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "best": self.best,
+            "sequence": self.sequence.tolist(),
+            "cost_mean": self.cost_mean.tolist(),
+            "cost_bound": self.cost_bound.tolist(),
+            "p_detect": self.p_detect.tolist(),
+            "n_samples": self.n_samples,
+        }
+
+
+def cost_statistics(costs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mean (C,) and 3-sigma bound (C,) of sampled costs (C, S): 3 sigma_N / sqrt(N_s - 1) with
+    sigma_N the (population) standard deviation of the sample set (section III-A)."""
+    s = costs.shape[1]
+    return costs.mean(axis=1), 3.0 * costs.std(axis=1) / math.sqrt(max(s - 1, 1))
+
+
+def poses_of(rollout: Rollout) -> list[list[Pose]]:
+    """Camera poses (C x T) along a rollout: level pitch, the bank of the step's turn rate."""
+    c, t = rollout.north.shape
+    return [
+        [
+            Pose(
+                np.array([rollout.north[i, k], rollout.east[i, k], -rollout.altitude_m]),
+                rollout.roll[i, k],
+                0.0,
+                rollout.yaw[i, k],
+            )
+            for k in range(t)
+        ]
+        for i in range(c)
+    ]
+
+
+class RecedingHorizonPlanner:
+    """Exhaustive receding-horizon search over held turn-rate sequences (eq. 4)."""
+
+    def __init__(
+        self,
+        platform: CoordinatedTurn,
+        motion: Any,
+        sensor: CameraSensor,
+        config: RhcConfig | None = None,
+    ) -> None:
+        self.platform = platform
+        self.motion = motion
+        self.sensor = sensor
+        self.config = config or RhcConfig()
+        c = self.config
+        self.candidates = candidate_controls(platform.u_max, c.n_u, c.n_c, c.horizon_steps)
+
+    # -- public ------------------------------------------------------------------------------
+    def plan(
+        self,
+        state: PlatformState,
+        positions: np.ndarray,
+        log_weights: np.ndarray,
+        rng: np.random.Generator,
+    ) -> Plan:
+        """Evaluate every candidate from the current filter (positions (N, 2), log-weights (N,))
+        and return the minimum-expected-entropy sequence with the statistics of all."""
+        cfg = self.config
+        controls = self.candidates
+        ev = self.evaluate(state, positions, log_weights, controls, rng, cfg.n_samples)
+        if cfg.adaptive:
+            while ev.costs.shape[1] < cfg.max_samples and not _separated(ev.costs):
+                more = min(cfg.sample_batch, cfg.max_samples - ev.costs.shape[1])
+                if more < 2:
+                    break
+                ev = ev.concat(self.evaluate(state, positions, log_weights, controls, rng, more))
+        mean, bound = cost_statistics(ev.costs)
+        best = int(np.argmin(mean))
+        return Plan(
+            controls,
+            best,
+            mean,
+            bound,
+            ev.detected.mean(axis=1),
+            ev.step_entropy.mean(axis=1),
+            ev.costs.shape[1],
+            self.platform.rollout(state, controls, cfg.dt_s),
+        )
+
+    def evaluate(
+        self,
+        state: PlatformState,
+        positions: np.ndarray,
+        log_weights: np.ndarray,
+        controls: np.ndarray,
+        rng: np.random.Generator,
+        n_samples: int,
+    ) -> Evaluation:
+        """Sampled horizon costs of the control sequences ``controls`` (C, T)."""
+        controls = self.platform.clip(np.atleast_2d(controls))
+        x0 = np.asarray(positions, float).reshape(-1, 2)
+        lw0 = normalize_log_weights(np.asarray(log_weights, float))
+        rollout = self.platform.rollout(state, controls, self.config.dt_s)
+        if self.config.mode == "faithful":
+            return self._faithful(x0, lw0, rollout, rng, n_samples)
+        return self._fast(x0, lw0, controls, rollout, rng, n_samples)
+
+    # -- Algorithm 1 to the letter --------------------------------------------------------------
+    def _faithful(
+        self,
+        x0: np.ndarray,
+        lw0: np.ndarray,
+        rollout: Rollout,
+        rng: np.random.Generator,
+        n_samples: int,
+    ) -> Evaluation:
+        dt = self.config.dt_s
+        motion = self.motion
+        poses = poses_of(rollout)
+        c, t = rollout.north.shape
+        ent = np.zeros((c, n_samples, t))
+        det = np.zeros((c, n_samples), bool)
+        radius = motion.radius(dt)
+        for ci in range(c):
+            for s in range(n_samples):
+                x, lw = x0, lw0  # line 1: the prior particle set
+                for k in range(t):
+                    sensor = self.sensor.at(poses[ci][k])
+                    x_new = motion.sample(x, dt, rng)  # line 4: predict
+                    w = np.exp(lw)
+                    z = sensor.sample(x_new, w / w.sum(), rng)  # line 5: z ~ eq. (11)
+                    det[ci, s] |= z is not None
+                    ll = sensor.log_likelihood(z, x_new)  # line 6: update
+                    log_f = ll + motion.mixture_log_density(x_new, x, lw, dt)  # eq. (14)
+                    ent[ci, s, k] = entropy_columns(triangulate(x_new, radius), log_f)[0]  # 7
+                    lw_new = normalize_log_weights(lw + ll)
+                    idx = systematic(np.exp(lw_new), rng)  # line 8: resample
+                    x, lw = x_new[idx], np.full(len(idx), -math.log(len(idx)))
+        return Evaluation(ent.sum(axis=2), ent, det)
+
+    # -- the same estimator, reorganised ------------------------------------------------------
+    def _fast(
+        self,
+        x0: np.ndarray,
+        lw0: np.ndarray,
+        controls: np.ndarray,
+        rollout: Rollout,
+        rng: np.random.Generator,
+        n_samples: int,
+    ) -> Evaluation:
+        dt = self.config.dt_s
+        motion = self.motion
+        c, t = controls.shape
+        s_n = n_samples
+        uniforms = rng.random((t, s_n, N_UNIFORMS))
+        normals = rng.standard_normal((t, s_n, 2))
+        radius = motion.radius(dt)
+        ent = np.zeros((c, s_n, t))
+        det = np.zeros((c, s_n), bool)
+        # unique weight columns of the previous step; uid[g, s] maps (group, sample) -> column
+        cols = lw0[:, None]
+        uid = np.zeros((1, s_n), int)
+        parent_gid = np.zeros(c, int)
+        x_prev = x0
+        for k in range(t):
+            x = motion.sample(x_prev, dt, rng)  # shared prediction (common random numbers)
+            tri = triangulate(x, radius)
+            _, rep, gid = np.unique(
+                controls[:, : k + 1], axis=0, return_index=True, return_inverse=True
+            )
+            gid = gid.reshape(-1)
+            parents = uid[parent_gid[rep]]  # (G, S) parent column of each (group, sample)
+            used, inv = np.unique(parents, return_inverse=True)
+            inv = inv.reshape(parents.shape)
+            log_mix = self._mixture(x, x_prev, cols[:, used], dt)  # (N, U)
+            new_cols, new_logf, keys = [], [], {}
+            new_uid = np.empty(parents.shape, int)
+            for g, ci in enumerate(rep):
+                pose = Pose(
+                    np.array([rollout.north[ci, k], rollout.east[ci, k], -rollout.altitude_m]),
+                    rollout.roll[ci, k],
+                    0.0,
+                    rollout.yaw[ci, k],
+                )
+                sensor = self.sensor.at(pose)
+                pred = sensor.predict(x)
+                plw = cols[:, parents[g]]  # (N, S) log-weights of the parents
+                w = np.exp(plw.T)
+                z = sensor.sample_many(
+                    pred, w / w.sum(axis=1, keepdims=True), uniforms[k], normals[k]
+                )
+                ll = sensor.log_likelihood_many(pred, z)  # (S, N)
+                empty = np.isnan(z[:, 0])
+                det_g = ~empty
+                for s in range(s_n):
+                    key = (int(parents[g, s]), -1 if empty[s] else s)
+                    j = keys.get(key)
+                    if j is None:
+                        j = keys[key] = len(new_cols)
+                        new_cols.append(plw[:, s] + ll[s])
+                        new_logf.append(ll[s] + log_mix[:, inv[g, s]])
+                    new_uid[g, s] = j
+                members = gid == g
+                det[members] |= det_g[None, :]
+            h = entropy_columns(tri, np.stack(new_logf, axis=1))
+            ent[:, :, k] = h[new_uid[gid]]
+            cols = np.stack(new_cols, axis=1)
+            cols = cols - _log_sum_exp_cols(cols)[None, :]
+            uid = new_uid
+            parent_gid = gid
+            x_prev = x
+        return Evaluation(ent.sum(axis=2), ent, det)
+
+    def _mixture(
+        self, x: np.ndarray, x_old: np.ndarray, log_w: np.ndarray, dt: float
+    ) -> np.ndarray:
+        """log sum_j w_j p(x_i | x_old_j) for every column of log-weights (N_old, U) -> (N, U),
+        one matrix product over the motion model's Gaussian components."""
+        motion = self.motion
+        means, clw, parent = motion.components(x_old, dt)
+        var = motion.variance(dt)
+        shift = np.max(log_w, axis=0)
+        wcomp = np.exp(log_w[parent] - shift[None, :]) * np.exp(clw)[:, None]  # (K, U)
+        centre = means.mean(axis=0)
+        a, b = x - centre, means - centre
+        d2 = np.sum(a * a, axis=1)[:, None] + np.sum(b * b, axis=1)[None, :] - 2.0 * (a @ b.T)
+        kern = np.exp((-0.5 / var) * np.maximum(d2, 0.0)).astype(np.float32)
+        with np.errstate(divide="ignore"):
+            out = np.log((kern @ wcomp.astype(np.float32)).astype(float))
+        return out + shift[None, :] - math.log(2.0 * math.pi * var)
+
+
+def _log_sum_exp_cols(a: np.ndarray) -> np.ndarray:
+    m = np.max(a, axis=0)
+    m = np.where(np.isfinite(m), m, 0.0)
+    return m + np.log(np.sum(np.exp(a - m[None, :]), axis=0))
+
+
+def _separated(costs: np.ndarray) -> bool:
+    """True when the best candidate's 3-sigma interval lies below the runner-up's."""
+    mean, bound = cost_statistics(costs)
+    if len(mean) < 2:
+        return True
+    order = np.argsort(mean)
+    a, b = order[0], order[1]
+    return bool(mean[a] + bound[a] < mean[b] - bound[b])

@@ -1,0 +1,151 @@
+"""Receding-horizon planner: candidates, fast vs faithful agreement, batched parts vs references."""
+
+import math
+
+import numpy as np
+import pytest
+
+from camera.geometry import CameraModel
+from companion.planning.pl_entropy import (
+    entropy_columns,
+    triangle_xlogx,
+    triangle_xlogx_reference,
+    triangulate,
+)
+from companion.planning.platform import CoordinatedTurn, PlatformState
+from companion.planning.rhc import (
+    RecedingHorizonPlanner,
+    RhcConfig,
+    candidate_controls,
+    cost_statistics,
+)
+from companion.tracking.camera_sensor import CameraSensor
+from companion.tracking.motion import RandomWalk
+
+CAM = CameraModel(640, 480, hfov_rad=math.radians(24.0))
+SENSOR = CameraSensor(CAM)
+MOTION = RandomWalk(var_per_s=5.0)
+STATE = PlatformState(0.0, 0.0, 0.0, 20.0, 150.0)
+
+
+def test_candidates_hold_each_rate_for_nc_steps():
+    c = candidate_controls(0.2, 5, 3, 6)
+    assert c.shape == (25, 6)
+    assert np.allclose(c[:, 0], c[:, 2]) and np.allclose(c[:, 3], c[:, 5])
+    assert set(np.round(c[:, 0], 6)) == {-0.2, -0.1, 0.0, 0.1, 0.2}
+    short = candidate_controls(0.2, 5, 2, 4)  # Simulation 3: [u1 u1 u2 u2]
+    assert short.shape == (25, 4) and np.allclose(short[:, 0], short[:, 1])
+    assert candidate_controls(0.2, 5, 1, 1).shape == (5, 1)
+
+
+def test_cost_bound_is_three_sigma_over_sqrt_n_minus_one():
+    costs = np.array([[1.0, 2.0, 3.0, 4.0]])
+    mean, bound = cost_statistics(costs)
+    assert mean[0] == 2.5
+    assert bound[0] == pytest.approx(3 * np.std([1, 2, 3, 4]) / math.sqrt(3))
+
+
+@pytest.mark.parametrize(
+    "vals",
+    [
+        (0.3, 0.5, 0.9),
+        (0.5, 0.5, 0.9),
+        (0, 0, 0.7),
+        (0.4, 0.41, 0.42),
+        (0.2, 0.2 + 1e-7, 0.9),
+        (0, 1e-5, 1),
+        (1, 1, 1),
+        (0.9, 0.0, 0.9),
+    ],
+)
+def test_triangle_integral_matches_quadrature(vals):
+    got = triangle_xlogx(np.array([vals[0]]), np.array([vals[1]]), np.array([vals[2]]))[0]
+    assert got == pytest.approx(triangle_xlogx_reference(*vals), abs=1e-10)
+
+
+def test_piecewise_linear_entropy_of_uniform_square_and_batching():
+    rng = np.random.default_rng(0)
+    g = np.linspace(0, 100, 41)
+    pts = np.array(np.meshgrid(g, g)).reshape(2, -1).T + rng.normal(0, 0.01, (len(g) ** 2, 2))
+    tri = triangulate(pts, 3.0)
+    h = entropy_columns(tri, np.zeros((len(pts), 1)))[0]
+    # flat inside, linear fall to zero over a 3 m rim: between the square's and the rim's log-area
+    assert math.log(100.0**2) < h < math.log(106.0**2)
+    # virtual points only outside: none within 3 m of a particle, none deep inside the square
+    v = tri.points[tri.n_real :]
+    assert len(v) > 0 and not np.any(np.all((v > 1.0) & (v < 99.0), axis=1))
+    cols = rng.normal(0, 1, (len(pts), 5))
+    cols[::3, 1] = -np.inf  # zero values inside
+    batch = entropy_columns(tri, cols)
+    single = [entropy_columns(tri, cols[:, k])[0] for k in range(5)]
+    assert np.allclose(batch, single)
+
+
+def test_fast_mixture_matches_motion_reference():
+    rng = np.random.default_rng(1)
+    x_old = rng.normal(0, 10, (300, 2))
+    x_new = MOTION.sample(x_old, 1.0, rng)
+    lw = rng.normal(0, 2, (300, 3))
+    pl = RecedingHorizonPlanner(CoordinatedTurn(0.2), MOTION, SENSOR)
+    fast = pl._mixture(x_new, x_old, lw, 1.0)
+    for k in range(3):
+        ref = MOTION.mixture_log_density(x_new, x_old, lw[:, k], 1.0, method="exact")
+        assert np.allclose(fast[:, k], ref, atol=1e-5)
+
+
+@pytest.mark.parametrize("spread", [6.0, 15.0])
+def test_fast_agrees_with_faithful_within_bounds(spread):
+    """Same expected cost: fast-mode replicas (independent plans) against Algorithm 1."""
+    rng = np.random.default_rng(2)
+    n = 150
+    pts = rng.normal([45.0, 0.0], [spread, spread], (n, 2))
+    controls = np.array([[0.2] * 3, [0.0] * 3, [-0.2] * 3])
+    cfg = {"horizon_steps": 3, "n_c": 3, "n_u": 3}
+    faithful = RecedingHorizonPlanner(
+        CoordinatedTurn(0.2), MOTION, SENSOR, RhcConfig(mode="faithful", **cfg)
+    )
+    ev = faithful.evaluate(STATE, pts, np.zeros(n), controls, np.random.default_rng(3), 40)
+    m_ref, b_ref = cost_statistics(ev.costs)
+    fast = RecedingHorizonPlanner(CoordinatedTurn(0.2), MOTION, SENSOR, RhcConfig(**cfg))
+    reps = np.array(
+        [
+            fast.evaluate(
+                STATE, pts, np.zeros(n), controls, np.random.default_rng(10 + r), 20
+            ).costs.mean(axis=1)
+            for r in range(12)
+        ]
+    )
+    m_fast = reps.mean(axis=0)
+    b_fast = 3.0 * reps.std(axis=0) / math.sqrt(len(reps) - 1)
+    assert np.all(np.abs(m_fast - m_ref) <= b_fast + b_ref)
+    # and both rank the straight-ahead candidate (target in view) cheapest
+    assert np.argmin(m_ref) == np.argmin(m_fast) == 1
+
+
+def test_plan_reports_statistics_and_prefers_keeping_target_in_view():
+    rng = np.random.default_rng(4)
+    pts = rng.normal([60.0, 60.0], [5.0, 5.0], (300, 2))  # ahead and to the right
+    planner = RecedingHorizonPlanner(CoordinatedTurn(0.2), MOTION, SENSOR, RhcConfig())
+    plan = planner.plan(STATE, pts, np.zeros(300), np.random.default_rng(5))
+    assert plan.controls.shape == (25, 6) and plan.cost_mean.shape == (25,)
+    assert np.all(plan.cost_bound >= 0) and np.all((plan.p_detect >= 0) & (plan.p_detect <= 1))
+    assert plan.best == int(np.argmin(plan.cost_mean))
+    assert plan.u > 0.0  # turns toward the target
+    assert plan.p_detect[plan.best] > plan.p_detect.min()
+    again = planner.plan(STATE, pts, np.zeros(300), np.random.default_rng(5))
+    assert np.array_equal(again.cost_mean, plan.cost_mean)  # same seed, same result
+
+
+def test_adaptive_sampling_adds_samples_until_separated_or_budget():
+    rng = np.random.default_rng(6)
+    pts = rng.uniform([-50, -50], [150, 150], (200, 2))
+    cfg = RhcConfig(
+        n_u=3, n_c=2, horizon_steps=2, n_samples=4, adaptive=True, max_samples=24, sample_batch=10
+    )
+    planner = RecedingHorizonPlanner(CoordinatedTurn(0.2), MOTION, SENSOR, cfg)
+    plan = planner.plan(STATE, pts, np.zeros(200), np.random.default_rng(7))
+    mean, bound = plan.cost_mean, plan.cost_bound
+    order = np.argsort(mean)
+    separated = mean[order[0]] + bound[order[0]] < mean[order[1]] - bound[order[1]]
+    assert plan.n_samples == 24 or (separated and plan.n_samples >= 4)
+    assert 4 <= plan.n_samples <= 24
