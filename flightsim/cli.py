@@ -2,7 +2,7 @@
 
 from camera.config import subcommand_cli
 
-SUBCOMMAND_MODULES: tuple[str, ...] = ()  # subcommand modules are added here as they land
+SUBCOMMAND_MODULES: tuple[str, ...] = ("flightsim.commands",)  # add subcommand modules here
 
 main = subcommand_cli(
     "flightsim",
