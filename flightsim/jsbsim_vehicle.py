@@ -23,6 +23,9 @@ FT = 0.3048
 CONFIGS_DIR = Path(__file__).resolve().parents[1] / "configs"
 SERVO_TAU_S = 0.05
 MOTOR_TAU_S = 0.2
+# stall margins of infotrack_uav (its lift peaks at alpha 0.42 rad; CL_max 1.63 -> 12 m/s at 8 kg)
+STALL_ALPHA_RAD = 0.38
+STALL_SPEED_MPS = 12.0
 # MIL-F-8785C (JSBSim turb-type 3): wind speed at 20 ft (m/s) and probability-of-exceedance index
 TURBULENCE = {"light": (7.7, 3), "moderate": (15.4, 4), "severe": (23.1, 6)}
 
