@@ -20,12 +20,13 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import Delaunay, cKDTree
+from scipy.spatial import Delaunay
+
+from companion.tracking.entropy import _virtual_particles
 
 PAIR_TOL = 1e-3  # |x - y| <= PAIR_TOL * max(x, y): first divided difference by series
 TRIPLE_TOL = 0.05  # (hi - lo) <= TRIPLE_TOL * hi: whole triangle by Taylor series
 GENERIC_TOL = 1e-4  # |(a-b)(b-c)(c-a)| > GENERIC_TOL (a+b+c)^3: symmetric closed form
-VIRTUAL_PER_PARTICLE = 8
 
 
 @dataclass(frozen=True)
@@ -42,27 +43,11 @@ class Triangulation:
     n_real: int
 
 
-def virtual_points(positions: np.ndarray, radius: float) -> np.ndarray:
-    """Zero-value points on circles of ``radius`` about each particle, kept only where no particle
-    is nearer than ``radius`` (the density there is below the 3-sigma level), thinned to one per
-    ``radius`` grid cell."""
-    p = np.asarray(positions, float).reshape(-1, 2)
-    ang = 2.0 * np.pi * np.arange(VIRTUAL_PER_PARTICLE) / VIRTUAL_PER_PARTICLE
-    ring = radius * np.column_stack([np.cos(ang), np.sin(ang)])
-    cand = (p[:, None, :] + ring[None, :, :]).reshape(-1, 2)
-    d, _ = cKDTree(p).query(cand, k=1)
-    cand = cand[d >= radius * (1.0 - 1e-9)]
-    if len(cand) == 0:
-        return cand
-    cell = np.floor(cand / radius).astype(np.int64)
-    _, first = np.unique(cell, axis=0, return_index=True)
-    return cand[np.sort(first)]
-
-
 def triangulate(positions: np.ndarray, radius: float) -> Triangulation:
-    """Triangulation of particles (N, 2) plus virtual points at ``radius``."""
+    """Triangulation of particles (N, 2) plus the virtual points of the tracking estimator
+    (``companion.tracking.entropy``: ring points at ``radius`` not nearer than it to a particle)."""
     p = np.asarray(positions, float).reshape(-1, 2)
-    v = virtual_points(p, radius)
+    v = _virtual_particles(p, radius)
     pts = np.vstack([p, v])
     n = len(p)
     if len(pts) < 3:

@@ -10,7 +10,8 @@ probability of detection (the fraction of sampled sequences with at least one de
 Two modes compute the same estimator:
 
 - ``faithful``: Algorithm 1 to the letter, one simulated filter per candidate and sample:
-  predict, sample z (eq. 11), update, entropy (eqs. 13-14), resample, every step.
+  predict, sample z (eq. 11), update, entropy (eqs. 13-14, ``tracking.entropy.piecewise_linear``),
+  resample, every step.
 - ``fast`` (default): the particles are propagated once per horizon step and shared by every
   candidate and sample (common random numbers: the same particle noise and the same observation
   uniforms for all candidates, which also shrinks the noise of cost differences); the filter keeps
@@ -38,7 +39,8 @@ from camera.geometry import Pose
 from companion.planning.pl_entropy import entropy_columns, triangulate
 from companion.planning.platform import CoordinatedTurn, PlatformState, Rollout
 from companion.tracking.camera_sensor import N_UNIFORMS, CameraSensor
-from companion.tracking.particles import normalize_log_weights
+from companion.tracking.entropy import piecewise_linear
+from companion.tracking.particles import ParticleSet, normalize_log_weights
 from companion.tracking.resampling import systematic
 
 MODES = ("fast", "faithful")
@@ -168,6 +170,7 @@ class RecedingHorizonPlanner:
         self.config = config or RhcConfig()
         c = self.config
         self.candidates = candidate_controls(platform.u_max, c.n_u, c.n_c, c.horizon_steps)
+        self._estimator = piecewise_linear  # the paper's estimator; fast mode batches the same
 
     # -- public ------------------------------------------------------------------------------
     def plan(
@@ -234,7 +237,6 @@ class RecedingHorizonPlanner:
         c, t = rollout.north.shape
         ent = np.zeros((c, n_samples, t))
         det = np.zeros((c, n_samples), bool)
-        radius = motion.radius(dt)
         for ci in range(c):
             for s in range(n_samples):
                 x, lw = x0, lw0  # line 1: the prior particle set
@@ -245,8 +247,9 @@ class RecedingHorizonPlanner:
                     z = sensor.sample(x_new, w / w.sum(), rng)  # line 5: z ~ eq. (11)
                     det[ci, s] |= z is not None
                     ll = sensor.log_likelihood(z, x_new)  # line 6: update
-                    log_f = ll + motion.mixture_log_density(x_new, x, lw, dt)  # eq. (14)
-                    ent[ci, s, k] = entropy_columns(triangulate(x_new, radius), log_f)[0]  # 7
+                    ent[ci, s, k] = self._estimator(  # line 7: eqs. (13)-(14)
+                        ParticleSet(x, lw), ParticleSet(x_new, lw), ll, motion, dt
+                    )
                     lw_new = normalize_log_weights(lw + ll)
                     idx = systematic(np.exp(lw_new), rng)  # line 8: resample
                     x, lw = x_new[idx], np.full(len(idx), -math.log(len(idx)))

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from camera.geometry import CameraModel
+from camera.geometry import CameraModel, Pose
 from companion.planning.pl_entropy import (
     entropy_columns,
     triangle_xlogx,
@@ -149,3 +149,21 @@ def test_adaptive_sampling_adds_samples_until_separated_or_budget():
     separated = mean[order[0]] + bound[order[0]] < mean[order[1]] - bound[order[1]]
     assert plan.n_samples == 24 or (separated and plan.n_samples >= 4)
     assert 4 <= plan.n_samples <= 24
+
+
+@pytest.mark.parametrize("detected", [False, True])
+def test_batched_entropy_equals_tracking_piecewise_linear(detected):
+    from companion.tracking.entropy import log_f_at, piecewise_linear
+    from companion.tracking.particles import ParticleSet
+
+    rng = np.random.default_rng(8)
+    x_old = rng.normal([40.0, 0.0], 12.0, (300, 2))
+    lw = rng.normal(0, 0.5, 300)
+    x = MOTION.sample(x_old, 1.0, rng)
+    sensor = SENSOR.at(Pose(np.array([0.0, 0.0, -150.0]), 0.1, 0.0, 0.0))
+    z = sensor.predict(x[:1]).bearing[0] + 0.01 if detected else None
+    ll = sensor.log_likelihood(z, x)
+    ref = piecewise_linear(ParticleSet(x_old, lw), ParticleSet(x, lw), ll, MOTION, 1.0)
+    log_f = log_f_at(x, ParticleSet(x_old, lw), MOTION, 1.0, ll, method="exact")
+    got = entropy_columns(triangulate(x, MOTION.radius(1.0)), log_f)[0]
+    assert got == pytest.approx(ref, abs=1e-9)
