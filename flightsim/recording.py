@@ -1,0 +1,137 @@
+"""What `flightsim run` writes to its output directory.
+
+- ``flight.tlog``: every MAVLink message sent and received, in the standard tlog layout (8-byte
+  big-endian wall-clock microseconds since the Unix epoch, then the raw packet), readable by
+  pymavlink's ``mavutil.mavlink_connection(path)`` and ``mavlogdump.py``.
+- ``truth.jsonl``: one line per autopilot tick: sim time, aircraft true state, target truth.
+  Flushed per line, so a crash loses at most the last line.
+- with ``--record``: ``camera.mp4`` (the rendered frames at the camera rate) and ``frames.csv``
+  (``seq,time_us``: the sequence number and sim timestamp of each video frame, in video order).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from camera.config import UserError
+
+
+class TlogWriter:
+    """Appends MAVLink packets with wall-clock timestamps (the tlog format)."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        self.fh = self.path.open("wb")
+        self.lock = threading.Lock()
+        self.count = 0
+
+    def write(self, packet: bytes | bytearray, time_unix_s: float | None = None) -> None:
+        """Append one packet stamped with ``time_unix_s`` (now when None)."""
+        t = time.time() if time_unix_s is None else time_unix_s
+        usec = int(t * 1e6) & ~3
+        with self.lock:
+            self.fh.write(struct.pack(">Q", usec) + bytes(packet))
+            self.count += 1
+
+    def flush(self) -> None:
+        with self.lock:
+            self.fh.flush()
+
+    def close(self) -> None:
+        with self.lock:
+            self.fh.close()
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return [_jsonable(v) for v in value.tolist()]
+    if isinstance(value, list | tuple):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, float | np.floating):
+        v = float(value)
+        return round(v, 6) if math.isfinite(v) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def truth_record(time_s: float, state: Any, target: Any, mode: int, armed: bool) -> dict:
+    """One truth.jsonl line: sim time, aircraft true state and target truth (SI units, radians)."""
+    rec: dict[str, Any] = {
+        "time_s": time_s,
+        "mode": int(mode),
+        "armed": bool(armed),
+        "aircraft": {
+            "position_ned": state.position_ned,
+            "velocity_ned": state.velocity_ned,
+            "roll": state.roll,
+            "pitch": state.pitch,
+            "yaw": state.yaw,
+            "p": state.p,
+            "q": state.q,
+            "r": state.r,
+            "airspeed_mps": state.airspeed_mps,
+            "groundspeed_mps": state.groundspeed_mps,
+            "throttle": state.throttle,
+        },
+    }
+    if target is not None:
+        rec["target"] = {
+            "position_ne": target.position_ne,
+            "heading_rad": target.heading_rad,
+            "velocity_ne": target.velocity_ne,
+        }
+    return _jsonable(rec)
+
+
+class TruthWriter:
+    """truth.jsonl, flushed per line."""
+
+    def __init__(self, path: str | Path) -> None:
+        self.fh = Path(path).open("w", encoding="utf-8")
+        self.count = 0
+
+    def write(self, record: dict) -> None:
+        self.fh.write(json.dumps(record, separators=(",", ":")) + "\n")
+        self.fh.flush()
+        self.count += 1
+
+    def close(self) -> None:
+        self.fh.close()
+
+
+class VideoRecorder:
+    """camera.mp4 + frames.csv (seq, sim timestamp in microseconds) of every rendered frame."""
+
+    def __init__(self, out_dir: str | Path, fps: float) -> None:
+        self.dir = Path(out_dir)
+        self.fps = fps
+        self.writer: cv2.VideoWriter | None = None
+        self.csv = (self.dir / "frames.csv").open("w", encoding="utf-8")
+        self.csv.write("seq,time_us\n")
+        self.count = 0
+
+    def write(self, seq: int, time_s: float, image: np.ndarray) -> None:
+        if self.writer is None:
+            h, w = image.shape[:2]
+            path = str(self.dir / "camera.mp4")
+            self.writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
+            if not self.writer.isOpened():
+                raise UserError(f"{path}: cannot open an MP4 writer (OpenCV mp4v)")
+        self.writer.write(image)
+        self.csv.write(f"{seq},{round(time_s * 1e6)}\n")
+        self.count += 1
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.release()
+        self.csv.close()

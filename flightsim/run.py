@@ -1,0 +1,283 @@
+"""`flightsim run`: the simulator as a SITL process, paced by the wall clock times K.
+
+One thread runs the loop: one autopilot tick of the Simulation, then the MAVLink endpoint reads
+and answers every link and sends the streams that are due, then the tick's camera frames go to
+the frame server (and the recorder), then the loop sleeps until wall time catches up with
+sim time / K. Frame clients are served by their own threads and can never stall the loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import signal
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from camera.config import UserError
+
+log = logging.getLogger(__name__)
+
+DEFAULT_MAVLINK = ("udpout:127.0.0.1:14550", "tcpin:127.0.0.1:5760")
+DEFAULT_VIDEO_PORT = 5600
+MAX_LAG_S = 0.25  # behind the schedule by more than this (wall): give up catching up, count it
+
+
+def add_parser(subparsers: Any) -> None:
+    """Register `flightsim run`."""
+    p = subparsers.add_parser(
+        "run",
+        help="run a scenario as a SITL process (MAVLink endpoint + camera frame stream)",
+        description=(
+            "Run SCENARIO paced by the wall clock times K, speaking MAVLink like ArduPlane SITL "
+            "on every --mavlink endpoint and serving camera frames on TCP 127.0.0.1:P. Writes "
+            "truth.jsonl, flight.tlog and summary.json (and with --record camera.mp4 + "
+            "frames.csv) to --out. Stops after --duration sim seconds, or on Ctrl-C / SIGTERM."
+        ),
+    )
+    p.add_argument("scenario", help="scenario TOML file (configs/scenarios/*.toml)")
+    p.add_argument(
+        "--mavlink",
+        action="append",
+        metavar="URL",
+        help=(
+            "pymavlink connection string, bidirectional; repeat for more "
+            f"(default: {' and '.join(DEFAULT_MAVLINK)})"
+        ),
+    )
+    p.add_argument(
+        "--video-port",
+        type=int,
+        default=DEFAULT_VIDEO_PORT,
+        metavar="P",
+        help=f"TCP port of the frame stream on 127.0.0.1 (default {DEFAULT_VIDEO_PORT}; 0 = any "
+        "free port, logged; -1 = no frame stream)",
+    )
+    p.add_argument(
+        "--video-encoding",
+        choices=("jpeg", "raw"),
+        default="jpeg",
+        help="frame payload encoding (default jpeg)",
+    )
+    p.add_argument(
+        "--jpeg-quality", type=int, default=90, metavar="Q", help="JPEG quality 1-100 (default 90)"
+    )
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=1.0,
+        metavar="K",
+        help="sim seconds per wall second (default 1, like SITL --speedup)",
+    )
+    p.add_argument(
+        "--duration",
+        type=float,
+        default=None,
+        metavar="S",
+        help="stop after S sim seconds (default: run until interrupted)",
+    )
+    p.add_argument(
+        "--out", default=None, metavar="DIR", help="output directory (default out/run-SCENARIO)"
+    )
+    p.add_argument(
+        "--record", action="store_true", help="also write camera.mp4 and frames.csv to --out"
+    )
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        default=None,
+        help="MAVLink 2 signing: 32-byte key file or passphrase file (SHA-256, as MAVProxy); "
+        "unsigned or wrongly signed messages are then ignored and counted",
+    )
+    p.add_argument("--seed", type=int, default=None, help="override the scenario seed")
+    p.add_argument(
+        "--vehicle",
+        choices=("jsbsim", "kinematic"),
+        default="jsbsim",
+        help="flight-dynamics backend (default jsbsim)",
+    )
+    p.set_defaults(func=run_command)
+
+
+def _check_args(args: argparse.Namespace) -> None:
+    if not (math.isfinite(args.speedup) and 0.01 <= args.speedup <= 1000.0):
+        raise UserError(f"--speedup {args.speedup}: must be between 0.01 and 1000")
+    if args.duration is not None and not (math.isfinite(args.duration) and args.duration > 0):
+        raise UserError(f"--duration {args.duration}: must be a positive number of seconds")
+    if not -1 <= args.video_port <= 65535:
+        raise UserError(f"--video-port {args.video_port}: must be 0-65535 (or -1 for none)")
+    if not 1 <= args.jpeg_quality <= 100:
+        raise UserError(f"--jpeg-quality {args.jpeg_quality}: must be 1-100")
+
+
+class _StopFlag:
+    """Set by SIGINT/SIGTERM so the loop ends cleanly and the files are closed."""
+
+    def __init__(self) -> None:
+        self.stop = False
+
+    def __call__(self, signum: int, frame: Any) -> None:
+        self.stop = True
+
+
+def run_command(args: argparse.Namespace) -> int:
+    """Entry point of `flightsim run`."""
+    _check_args(args)
+    from flightsim.frame_server import FrameServer
+    from flightsim.mavlink_endpoint import MavlinkEndpoint
+    from flightsim.recording import TlogWriter, TruthWriter, VideoRecorder, truth_record
+    from flightsim.scenario import load_scenario
+    from flightsim.signing import load_signing_key
+    from flightsim.sim import Simulation
+
+    scenario = load_scenario(args.scenario)
+    key = load_signing_key(args.signing_key) if args.signing_key else None
+    out = Path(args.out) if args.out else Path("out") / f"run-{Path(args.scenario).stem}"
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise UserError(f"--out {out}: cannot create: {exc.strerror}") from None
+
+    want_frames = args.video_port >= 0 or args.record
+    sim = Simulation(scenario, vehicle=args.vehicle, camera="rendered" if want_frames else "none")
+    seed = scenario.seed if args.seed is None else args.seed
+    sim.reset(seed=seed)
+
+    stop = _StopFlag()
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
+
+    tlog = TlogWriter(out / "flight.tlog")
+    truth = TruthWriter(out / "truth.jsonl")
+    recorder = VideoRecorder(out, scenario.rates.camera_hz) if args.record else None
+    endpoint = None
+    frames = None
+    try:
+        endpoint = MavlinkEndpoint(
+            sim,
+            scenario.home,
+            args.mavlink or DEFAULT_MAVLINK,
+            tlog=tlog,
+            signing_key=key,
+        )
+        if args.video_port >= 0:
+            frames = FrameServer(
+                args.video_port, encoding=args.video_encoding, jpeg_quality=args.jpeg_quality
+            )
+        ready = {
+            "mavlink": [link.url for link in endpoint.links],
+            "video": None if frames is None else f"tcp:127.0.0.1:{frames.port}",
+            "out": str(out),
+        }
+        (out / "endpoints.json").write_text(json.dumps(ready) + "\n", encoding="utf-8")
+        print(f"flightsim run: ready {json.dumps(ready)}", flush=True)
+        pacing = _loop(args, sim, endpoint, frames, recorder, truth, truth_record, stop)
+    finally:
+        if frames is not None:
+            frames.close()
+        if endpoint is not None:
+            endpoint.close()
+        tlog.close()
+        truth.close()
+        if recorder is not None:
+            recorder.close()
+    summary = _summary(args, scenario, seed, sim, endpoint, frames, recorder, pacing)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    log.info(
+        "stopped at sim %.1f s; speedup %.3f (asked %.3g)",
+        sim.time_s,
+        pacing["achieved_speedup"],
+        args.speedup,
+    )
+    return 0
+
+
+def _loop(args, sim, endpoint, frames, recorder, truth, truth_record, stop) -> dict[str, Any]:
+    """Tick, serve, publish, record, pace; returns the pacing figures."""
+    k = float(args.speedup)
+    sim_t0 = sim.time_s
+    wall_t0 = time.monotonic()
+    anchor_wall, anchor_sim = wall_t0, sim_t0
+    late_resets = 0
+    sleep_s = 0.0
+    ticks = 0
+    endpoint.service()
+    while not stop.stop:
+        if args.duration is not None and sim.time_s - sim_t0 >= args.duration - 1e-9:
+            break
+        new_frames = sim.tick()
+        ticks += 1
+        endpoint.steer()
+        endpoint.service()
+        for fr in new_frames:
+            if fr.image is None:
+                continue
+            if frames is not None:
+                frames.publish(fr.seq, fr.time_s, fr.image)
+            if recorder is not None:
+                recorder.write(fr.seq, fr.time_s, fr.image)
+        ap = sim.autopilot
+        truth.write(
+            truth_record(sim.time_s, sim.vehicle_state(), sim.target_truth(), ap.mode, ap.armed)
+        )
+        target_wall = anchor_wall + (sim.time_s - anchor_sim) / k
+        delay = target_wall - time.monotonic()
+        if delay > 0:
+            time.sleep(delay)
+            sleep_s += delay
+        elif delay < -MAX_LAG_S:
+            anchor_wall, anchor_sim = time.monotonic(), sim.time_s  # fell behind: rebase
+            late_resets += 1
+    wall = time.monotonic() - wall_t0
+    sim_elapsed = sim.time_s - sim_t0
+    return {
+        "speedup": k,
+        "achieved_speedup": sim_elapsed / wall if wall > 0 else float("nan"),
+        "sim_time_s": sim_elapsed,
+        "wall_time_s": wall,
+        "ticks": ticks,
+        "idle_fraction": sleep_s / wall if wall > 0 else 0.0,
+        "late_resets": late_resets,
+    }
+
+
+def _summary(args, scenario, seed, sim, endpoint, frames, recorder, pacing) -> dict[str, Any]:
+    import jsbsim
+    import pymavlink
+
+    from flightsim import __version__ as flightsim_version
+
+    st = endpoint.stats
+    return {
+        "command": "flightsim run",
+        "argv": sys.argv[1:],
+        "scenario": str(scenario.path),
+        "seed": seed,
+        "vehicle": args.vehicle,
+        "pacing": pacing,
+        "mavlink": {
+            "links": [link.url for link in endpoint.links],
+            "received": st.received,
+            "sent": st.sent,
+            "bad_packets": st.bad_packets,
+            "rejected_signature": st.rejected_signature,
+            "commands": st.commands,
+            "commands_unsupported": st.commands_unsupported,
+            "attitude_targets": st.attitude_targets,
+            "attitude_targets_ignored": st.attitude_targets_ignored,
+            "signing": endpoint.signing_key is not None,
+            "by_type": st.by_type,
+        },
+        "frames": None if frames is None else frames.stats(),
+        "recorded_frames": None if recorder is None else recorder.count,
+        "versions": {
+            "flightsim": flightsim_version,
+            "jsbsim": getattr(jsbsim, "__version__", "?"),
+            "pymavlink": getattr(pymavlink, "__version__", "?"),
+            "python": sys.version.split()[0],
+        },
+    }
