@@ -33,7 +33,11 @@ from typing import Protocol
 import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
-from companion.tracking.motion import MotionModel, isotropic_mixture_log_density
+from companion.tracking.motion import (
+    MotionModel,
+    isotropic_mixture_log_density,
+    isotropic_mixture_log_density_grid,
+)
 from companion.tracking.particles import ParticleSet, log_sum_exp, normalize_log_weights
 
 LogLikFn = Callable[[np.ndarray], np.ndarray]
@@ -239,20 +243,23 @@ class GridQuadrature:
 
     The support is the box around the particles whose posterior weight exceeds ``weight_floor``
     times the largest, padded by ``pad_sigmas`` local scales ``s = min(motion sigma, smallest
-    posterior standard deviation)``. The spacing is ``spacing * s``, coarsened up to ``s`` when the
-    grid would exceed ``max_nodes``; if even that does not fit, or ``loglik_fn`` is None, the result
-    is ``boers``. A smooth density is integrated to near machine precision at spacing s/2.
+    posterior standard deviation)``. The spacing is ``spacing[d-1] * s``, coarsened up to ``s`` when
+    the grid would exceed ``max_nodes[d-1]``; if even that does not fit, or ``loglik_fn`` is None,
+    the result is ``boers``. For a Gaussian the trapezoid error at spacing ``h`` is about
+    ``exp(-2 pi^2 s^2 / h^2)`` (< 1e-8 at h = s), so the error left is that of (13) itself.
+    With an isotropic-Gaussian-mixture motion model the 2-D mixture uses the separable kernel
+    (``isotropic_mixture_log_density_grid``), still exact.
     """
 
-    spacing: float = 0.5
-    pad_sigmas: float = 2.0
-    weight_floor: float = 1e-9
-    max_nodes: tuple[int, int] = (4000, 900)  # for d = 1, 2
+    spacing: tuple[float, float] = (0.25, 0.5)
+    pad_sigmas: float = 3.0
+    weight_floor: float = 1e-8
+    max_nodes: tuple[int, int] = (4000, 4096)
 
-    def grid(
+    def axes(
         self, predicted: ParticleSet, loglik: np.ndarray, motion: MotionModel, dt: float
-    ) -> tuple[np.ndarray, float] | None:
-        """``(nodes (M, d), cell size)`` or None when no grid fits the budget."""
+    ) -> list[np.ndarray] | None:
+        """Grid axes (one 1-D array per dimension), or None when no grid fits the budget."""
         with np.errstate(invalid="ignore"):
             lpost = normalize_log_weights(predicted.log_weights + loglik)
         post = ParticleSet(predicted.positions, lpost)
@@ -260,22 +267,18 @@ class GridQuadrature:
         pts = predicted.positions[keep]
         d = post.dim
         eig = np.linalg.eigvalsh(np.atleast_2d(post.cov()))
-        s = min(motion.sigma(dt), math.sqrt(max(float(eig[0]), 1e-24)))
+        s = min(motion.sigma(dt), math.sqrt(max(float(eig[0]), 0.0)))
         if not s > 0.0:
             return None
         lo = pts.min(axis=0) - self.pad_sigmas * s
         hi = pts.max(axis=0) + self.pad_sigmas * s
         budget = self.max_nodes[min(d, 2) - 1]
-        h = self.spacing * s
-        count = np.ceil((hi - lo) / h) + 1
-        if np.prod(count) > budget:
-            h = float(np.prod(hi - lo) / budget) ** (1.0 / d) * 1.05
+        h = self.spacing[min(d, 2) - 1] * s
+        if np.prod(np.ceil((hi - lo) / h) + 1) > budget:
+            h = 1.05 * float(np.prod(hi - lo) / budget) ** (1.0 / d)
             if h > s:
                 return None
-            count = np.ceil((hi - lo) / h) + 1
-        axes = [lo[k] + h * np.arange(int(count[k])) for k in range(d)]
-        mesh = np.meshgrid(*axes, indexing="ij")
-        return np.stack([m.ravel() for m in mesh], axis=1), float(h)
+        return [lo[k] + h * np.arange(int(np.ceil((hi[k] - lo[k]) / h)) + 1) for k in range(d)]
 
     def __call__(
         self,
@@ -288,18 +291,31 @@ class GridQuadrature:
     ) -> float:
         if loglik_fn is None or not np.any(np.isfinite(loglik)):
             return boers(prev, predicted, loglik, motion, dt)
-        g = self.grid(predicted, loglik, motion, dt)
-        if g is None:
+        axes = self.axes(predicted, loglik, motion, dt)
+        if axes is None:
             return boers(prev, predicted, loglik, motion, dt)
-        nodes, h = g
-        lf = log_f_at(nodes, prev, motion, dt, loglik_fn(nodes))
+        mesh = np.meshgrid(*axes, indexing="ij")
+        nodes = np.stack([m.ravel() for m in mesh], axis=1)
+        lw_prev = normalize_log_weights(prev.log_weights)
+        components = getattr(motion, "components", None)
+        if components is not None and len(axes) == 2:
+            means, clw, parent = components(prev.positions, dt)
+            with np.errstate(invalid="ignore"):
+                clw = clw + lw_prev[parent]
+            prior = isotropic_mixture_log_density_grid(axes, means, clw, motion.variance(dt))
+            prior = prior.ravel()
+        else:
+            prior = motion.mixture_log_density(nodes, prev.positions, lw_prev, dt)
+        with np.errstate(invalid="ignore"):
+            lf = np.asarray(loglik_fn(nodes), float) + prior
+        lf = np.where(np.isnan(lf), -np.inf, lf)
         top = float(np.max(lf))
         if not np.isfinite(top):
             return boers(prev, predicted, loglik, motion, dt)
         rel = np.maximum(lf - top, -700.0)
         f = np.exp(rel)
         z = float(np.sum(f))
-        cell = h ** nodes.shape[1]
+        cell = float(np.prod([a[1] - a[0] if len(a) > 1 else 1.0 for a in axes]))
         return float(-np.sum(f * rel) / z + math.log(z * cell))
 
 

@@ -26,7 +26,11 @@ from scipy.spatial import cKDTree
 from camera.roads import RoadNetwork
 
 EXP_CLIP = -700.0
-DENSE_MAX_PAIRS = 300_000  # above this many (query, component) pairs "auto" uses the truncated path
+DENSE_MAX_PAIRS = (
+    300_000  # "auto" may use the truncated path above this many (point, component) pairs
+)
+TRUNCATE_MAX_FRACTION = 0.3  # ... when at most this fraction of the pairs is within reach
+DENSE_CHUNK_PAIRS = 1_000_000  # the dense path works on row blocks of at most this many pairs
 
 
 @runtime_checkable
@@ -161,7 +165,8 @@ class IsotropicMixtureMotion:
 
         ``method``: "exact" (dense, every pair), "truncated" (only pairs within ``nsigma_truncate``
         sigma, found with a KD-tree; points with no such neighbour fall back to the exact sum), or
-        "auto" (exact for at most ``DENSE_MAX_PAIRS`` pairs, else truncated).
+        "auto" (truncated when there are more than ``DENSE_MAX_PAIRS`` pairs and the bounding boxes
+        say at most ``TRUNCATE_MAX_FRACTION`` of them are within reach, else exact).
         """
         xn = np.asarray(x_new, float).reshape(-1, self.dim)
         xo = np.asarray(x_old, float).reshape(-1, self.dim)
@@ -201,12 +206,54 @@ def isotropic_mixture_log_density(
     if len(means) == 0 or len(x) == 0:
         return np.full(len(x), -np.inf)
     if method == "auto":
-        method = "exact" if len(x) * len(means) <= DENSE_MAX_PAIRS else "truncated"
+        method = _auto_method(x, means, nsigma * math.sqrt(var))
     if method == "exact":
-        return _dense_mixture(x, means, log_w, var)
+        rows = max(1, DENSE_CHUNK_PAIRS // len(means))
+        if len(x) <= rows:
+            return _dense_mixture(x, means, log_w, var)
+        return np.concatenate(
+            [_dense_mixture(x[i : i + rows], means, log_w, var) for i in range(0, len(x), rows)]
+        )
     if method != "truncated":
         raise ValueError(f"unknown mixture method {method!r}")
     return _truncated_mixture(x, means, log_w, var, nsigma)
+
+
+def _auto_method(x: np.ndarray, means: np.ndarray, reach: float) -> str:
+    """ "truncated" when many pairs and (by bounding boxes) few of them are within ``reach``."""
+    if len(x) * len(means) <= DENSE_MAX_PAIRS:
+        return "exact"
+    lo = np.minimum(x.min(axis=0), means.min(axis=0))
+    hi = np.maximum(x.max(axis=0), means.max(axis=0))
+    frac = float(np.prod(np.minimum(1.0, 2.0 * reach / np.maximum(hi - lo, 1e-300))))
+    return "truncated" if frac <= TRUNCATE_MAX_FRACTION else "exact"
+
+
+def isotropic_mixture_log_density_grid(
+    axes: list[np.ndarray], means: np.ndarray, log_w: np.ndarray, var: float
+) -> np.ndarray:
+    """The same mixture on the tensor grid ``axes`` (1-D arrays, one per dimension), exactly, via
+    the separable kernel: in 2-D ``q = G_1 diag(w) G_2^T`` with ``G_k[a, j] = g(axes_k[a] - m_jk)``,
+    which costs ``(n_1 + n_2) N`` exponentials instead of ``n_1 n_2 N``. Returns shape
+    ``(len(axes[0]), ...)``."""
+    keep = np.isfinite(log_w)
+    means, log_w = np.asarray(means, float)[keep], np.asarray(log_w, float)[keep]
+    shape = tuple(len(a) for a in axes)
+    if len(means) == 0:
+        return np.full(shape, -np.inf)
+    if len(axes) == 1:
+        return isotropic_mixture_log_density(axes[0][:, None], means, log_w, var, "exact")
+    if len(axes) != 2:
+        raise ValueError("grid mixture supports 1-D and 2-D")
+    shift = float(np.max(log_w))
+    w = np.exp(np.maximum(log_w - shift, EXP_CLIP))
+    g = [
+        np.exp(np.maximum((-0.5 / var) * (a[:, None] - means[None, :, k]) ** 2, EXP_CLIP))
+        for k, a in enumerate(axes)
+    ]
+    q = (g[0] * w[None, :]) @ g[1].T
+    with np.errstate(divide="ignore"):
+        return np.log(q) + shift + _log_kernel_const(2, var)
 
 
 def _dense_mixture(xn: np.ndarray, means: np.ndarray, clw: np.ndarray, var: float) -> np.ndarray:
