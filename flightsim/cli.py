@@ -2,7 +2,7 @@
 
 from camera.config import subcommand_cli
 
-SUBCOMMAND_MODULES: tuple[str, ...] = ("flightsim.commands", "flightsim.run")  # add subcommand modules here
+SUBCOMMAND_MODULES: tuple[str, ...] = ("flightsim.commands", "flightsim.run")  # add modules here
 
 main = subcommand_cli(
     "flightsim",
