@@ -2,7 +2,9 @@
 
 from camera.config import subcommand_cli
 
-SUBCOMMAND_MODULES: tuple[str, ...] = ()  # subcommand modules are added here as they land
+SUBCOMMAND_MODULES: tuple[str, ...] = (
+    "companion.app.experiments",
+)  # subcommand modules are added here as they land
 
 main = subcommand_cli(
     "companion",
