@@ -54,6 +54,8 @@ class TlogWriter:
 def _jsonable(value: Any) -> Any:
     if isinstance(value, np.ndarray):
         return [_jsonable(v) for v in value.tolist()]
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
         return [_jsonable(v) for v in value]
     if isinstance(value, float | np.floating):
@@ -89,6 +91,7 @@ def truth_record(time_s: float, state: Any, target: Any, mode: int, armed: bool)
             "position_ne": target.position_ne,
             "heading_rad": target.heading_rad,
             "velocity_ne": target.velocity_ne,
+            "on_road": bool(getattr(target, "on_road", True)),
         }
     return _jsonable(rec)
 

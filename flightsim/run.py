@@ -163,6 +163,8 @@ def run_command(args: argparse.Namespace) -> int:
             args.mavlink or DEFAULT_MAVLINK,
             tlog=tlog,
             signing_key=key,
+            loiter_radius_m=scenario.autopilot.loiter_radius_m,
+            max_roll_deg=math.degrees(scenario.autopilot.roll_limit_rad),
         )
         if args.video_port >= 0:
             frames = FrameServer(
@@ -246,10 +248,10 @@ def _loop(args, sim, endpoint, frames, recorder, truth, truth_record, stop) -> d
 
 
 def _summary(args, scenario, seed, sim, endpoint, frames, recorder, pacing) -> dict[str, Any]:
+    from importlib.metadata import version
+
     import jsbsim
     import pymavlink
-
-    from flightsim import __version__ as flightsim_version
 
     st = endpoint.stats
     return {
@@ -270,12 +272,15 @@ def _summary(args, scenario, seed, sim, endpoint, frames, recorder, pacing) -> d
             "attitude_targets": st.attitude_targets,
             "attitude_targets_ignored": st.attitude_targets_ignored,
             "signing": endpoint.signing_key is not None,
+            "autopilot_targets_accepted": sim.autopilot.targets_accepted,
+            "autopilot_targets_ignored": sim.autopilot.targets_ignored,
+            "autopilot_targets_rejected": sim.autopilot.targets_rejected,
             "by_type": st.by_type,
         },
         "frames": None if frames is None else frames.stats(),
         "recorded_frames": None if recorder is None else recorder.count,
         "versions": {
-            "flightsim": flightsim_version,
+            "infotrack": version("infotrack"),
             "jsbsim": getattr(jsbsim, "__version__", "?"),
             "pymavlink": getattr(pymavlink, "__version__", "?"),
             "python": sys.version.split()[0],

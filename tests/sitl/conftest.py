@@ -1,0 +1,107 @@
+"""Helpers for the SITL tests: free 127.0.0.1 ports, `flightsim run` as a real process."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil
+
+ROOT = Path(__file__).resolve().parents[2]
+mavlink = mavutil.mavlink
+
+
+def free_port(kind: int = socket.SOCK_DGRAM) -> int:
+    """A port on 127.0.0.1 that was free a moment ago (bind port 0, read it, release it)."""
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class SitlProcess:
+    """`flightsim run` started with Popen; stopped by PID with bounded waits."""
+
+    def __init__(self, args: list[str], out: Path) -> None:
+        self.out = out
+        out.mkdir(parents=True, exist_ok=True)
+        self.log_path = out / "process.log"
+        self._log = self.log_path.open("w")
+        cmd = [sys.executable, "-m", "flightsim", "run", *args, "--out", str(out)]
+        self.proc = subprocess.Popen(
+            cmd, cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+        )
+
+    def wait_ready(self, timeout_s: float = 60.0) -> dict:
+        """The endpoints the process announced (endpoints.json), once it is serving."""
+        deadline = time.monotonic() + timeout_s
+        path = self.out / "endpoints.json"
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise AssertionError(f"flightsim run exited early:\n{self.log()}")
+            if path.is_file() and path.read_text().endswith("\n"):
+                return json.loads(path.read_text())
+            time.sleep(0.05)
+        raise AssertionError(f"flightsim run not ready in {timeout_s} s:\n{self.log()}")
+
+    def log(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text()
+
+    def stop(self, timeout_s: float = 20.0) -> int:
+        """SIGTERM (clean shutdown writes summary.json), then SIGKILL after timeout_s."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+        self._log.close()
+        return self.proc.returncode
+
+    def summary(self) -> dict:
+        return json.loads((self.out / "summary.json").read_text())
+
+
+@pytest.fixture
+def sitl(tmp_path: Path) -> Iterator:
+    """Factory: start `flightsim run ARGS...`; every process started is stopped afterwards."""
+    started: list[SitlProcess] = []
+
+    def start(*args: str, name: str = "run") -> SitlProcess:
+        p = SitlProcess(list(args), tmp_path / name)
+        started.append(p)
+        return p
+
+    yield start
+    for p in started:
+        p.stop()
+
+
+def recv(conn, kind: str | list[str], timeout_s: float = 10.0, cond=None):
+    """The next message of a type (and condition) within a bounded wall time, else fail."""
+    kinds = [kind] if isinstance(kind, str) else kind
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        m = conn.recv_match(type=kinds, blocking=True, timeout=0.2)
+        if m is not None and (cond is None or cond(m)):
+            return m
+    raise AssertionError(f"no {kinds} within {timeout_s} s")
+
+
+def command_long(conn, command: int, *params: float, timeout_s: float = 10.0):
+    """Send COMMAND_LONG to 1/1 and return its COMMAND_ACK."""
+    p = [float(x) for x in params] + [0.0] * (7 - len(params))
+    conn.mav.command_long_send(1, 1, command, 0, *p)
+    return recv(conn, "COMMAND_ACK", timeout_s, cond=lambda m: m.command == command)
