@@ -4,7 +4,8 @@ Loops (run at ``autopilot_hz``, 50 Hz by default; gains scaled by (V_cruise / V)
 pressure):
 - roll hold: aileron = PID on the roll error, the roll target slewed at ``roll_rate_limit``;
 - turn coordination and yaw damping: rudder on the yaw-rate error against the coordinated-turn
-  rate g sin(phi) / V and on sideslip;
+  rate g sin(phi) cos(theta) / V, on sideslip, and integral of the lateral specific force (the
+  "ball": zero in a coordinated turn, where the heading rate is g tan(phi) / V);
 - altitude hold: altitude error -> climb-rate demand (limited) -> pitch target (PI on the climb
   error + path-angle feedforward + turn feedforward) -> elevator (PI on pitch, pitch-rate damping);
 - airspeed hold: throttle = trim + PI on the airspeed error + climb-demand feedforward (TECS-like
@@ -105,6 +106,10 @@ class Demands:
     throttle: float | None = None
 
 
+def _clip(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
 def wrap(a: float) -> float:
     """Wrap an angle to [-pi, pi)."""
     return (a + math.pi) % (2.0 * math.pi) - math.pi
@@ -114,11 +119,13 @@ class Autopilot:
     """ArduPlane-like autopilot: modes -> demands -> surface and throttle commands."""
 
     # inner-loop gains in normalised surface units per SI unit at the cruise airspeed
-    K_ROLL_P = 2.8
-    K_ROLL_I = 0.6
-    K_ROLL_D = 0.05
+    K_ROLL_P = 3.5
+    K_ROLL_I = 1.5
+    K_ROLL_D = 0.4
+    ROLL_I_BAND_RAD = math.radians(5.0)
     K_YAW_R = 0.6
     K_YAW_BETA = 1.0
+    K_YAW_AY_I = 0.2  # lateral-acceleration integrator: a coordinated turn has the ball centred
     K_PITCH_P = 1.6
     K_PITCH_I = 0.8
     K_PITCH_Q = 0.35
@@ -263,6 +270,7 @@ class Autopilot:
         self._i_pitch = 0.0
         self._i_climb = 0.0 if state is None else state.pitch
         self._i_speed = 0.0
+        self._i_ay = 0.0
 
     def _enter(self, mode: int, state: VehicleState) -> None:
         p = self.params
@@ -315,19 +323,21 @@ class Autopilot:
     def _inner(self, s: VehicleState, d: Demands, dt: float) -> Controls:
         p = self.params
         v = max(s.airspeed_mps, 5.0)
-        scale = float(np.clip((p.cruise_airspeed_mps / v) ** 2, 0.5, 2.0))
+        scale = float(_clip((p.cruise_airspeed_mps / v) ** 2, 0.5, 2.0))
 
         # roll: slewed target, PID with rate damping
-        target = float(np.clip(d.roll_rad, -p.roll_limit_rad, p.roll_limit_rad))
+        target = float(_clip(d.roll_rad, -p.roll_limit_rad, p.roll_limit_rad))
         step = p.roll_rate_limit_rps * dt
-        self._roll_sp += float(np.clip(target - self._roll_sp, -step, step))
+        self._roll_sp += float(_clip(target - self._roll_sp, -step, step))
         e_roll = self._roll_sp - s.roll
-        self._i_roll = float(np.clip(self._i_roll + self.K_ROLL_I * e_roll * dt, -0.3, 0.3))
+        if abs(e_roll) < self.ROLL_I_BAND_RAD:  # integrate near the target only (no windup)
+            self._i_roll = _clip(self._i_roll + self.K_ROLL_I * e_roll * dt, -0.3, 0.3)
         aileron = scale * (self.K_ROLL_P * e_roll - self.K_ROLL_D * s.p) + self._i_roll
 
         # yaw: coordinated-turn yaw rate and sideslip (rudder + yaws the nose left)
         r_ref = G_MPS2 * math.sin(s.roll) * math.cos(s.pitch) / v
-        rudder = scale * (self.K_YAW_R * (s.r - r_ref) - self.K_YAW_BETA * s.beta_rad)
+        self._i_ay = _clip(self._i_ay + self.K_YAW_AY_I * s.lateral_accel_mps2 * dt, -0.3, 0.3)
+        rudder = scale * (self.K_YAW_R * (s.r - r_ref) - self.K_YAW_BETA * s.beta_rad) + self._i_ay
 
         # pitch: from altitude (climb demand) unless GUIDED gives a pitch
         cos_roll = max(math.cos(s.roll), 0.3)
@@ -336,7 +346,7 @@ class Autopilot:
             pitch_sp = d.pitch_rad
         else:
             climb_demand = float(
-                np.clip(
+                _clip(
                     self.K_ALT * (d.altitude_m - s.altitude_m),
                     -p.climb_rate_max_mps,
                     p.climb_rate_max_mps,
@@ -344,7 +354,7 @@ class Autopilot:
             )
             e_climb = climb_demand - s.climb_rate_mps
             self._i_climb = float(
-                np.clip(
+                _clip(
                     self._i_climb + self.K_CLIMB_I * e_climb * dt,
                     -p.pitch_limit_rad,
                     p.pitch_limit_rad,
@@ -356,9 +366,9 @@ class Autopilot:
                 + math.atan(climb_demand / v)
                 + self.K_TURN_FF * (1.0 / cos_roll - 1.0)
             )
-        pitch_sp = float(np.clip(pitch_sp, -p.pitch_limit_rad, p.pitch_limit_rad))
+        pitch_sp = float(_clip(pitch_sp, -p.pitch_limit_rad, p.pitch_limit_rad))
         e_pitch = pitch_sp - s.pitch
-        self._i_pitch = float(np.clip(self._i_pitch + self.K_PITCH_I * e_pitch * dt, -0.5, 0.5))
+        self._i_pitch = float(_clip(self._i_pitch + self.K_PITCH_I * e_pitch * dt, -0.5, 0.5))
         q_ref = G_MPS2 * math.sin(s.roll) * math.tan(s.roll) / v
         elevator = self._trim.elevator - (
             scale * (self.K_PITCH_P * e_pitch - self.K_PITCH_Q * (s.q - q_ref)) + self._i_pitch
@@ -369,7 +379,7 @@ class Autopilot:
             throttle = d.throttle
         else:
             e_speed = d.airspeed_mps - s.airspeed_mps
-            self._i_speed = float(np.clip(self._i_speed + self.K_SPEED_I * e_speed * dt, -0.5, 0.5))
+            self._i_speed = float(_clip(self._i_speed + self.K_SPEED_I * e_speed * dt, -0.5, 0.5))
             throttle = (
                 self._trim.throttle
                 + self.K_SPEED_P * e_speed
@@ -379,8 +389,8 @@ class Autopilot:
         if not self.armed:
             throttle = 0.0
         return Controls(
-            float(np.clip(aileron, -1.0, 1.0)),
-            float(np.clip(elevator, -1.0, 1.0)),
-            float(np.clip(rudder, -1.0, 1.0)),
-            float(np.clip(throttle, 0.0, 1.0)),
+            float(_clip(aileron, -1.0, 1.0)),
+            float(_clip(elevator, -1.0, 1.0)),
+            float(_clip(rudder, -1.0, 1.0)),
+            float(_clip(throttle, 0.0, 1.0)),
         )

@@ -17,7 +17,7 @@ import numpy as np
 
 from camera.config import ConfigError
 from camera.geodesy import Home, geodetic_to_ned, ned_to_geodetic
-from flightsim.vehicle import Controls, InitialState, VehicleState, Wind
+from flightsim.vehicle import G_MPS2, Controls, InitialState, VehicleState, Wind
 
 FT = 0.3048
 CONFIGS_DIR = Path(__file__).resolve().parents[1] / "configs"
@@ -90,6 +90,7 @@ class JSBSimVehicle:
             "velocities/vt-fps",
             "aero/alpha-rad",
             "aero/beta-rad",
+            "accelerations/Ny",
         ]
         self._n = {name: pm.get_node(name, False) for name in names}
         missing = [k for k, v in self._n.items() if v is None]
@@ -194,6 +195,7 @@ class JSBSimVehicle:
             throttle=float(self._act[3]),
             alpha_rad=g["aero/alpha-rad"],
             beta_rad=g["aero/beta-rad"],
+            lateral_accel_mps2=G_MPS2 * g["accelerations/Ny"],
         )
 
     # ---- internals ----------------------------------------------------------------------------

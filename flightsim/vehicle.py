@@ -44,6 +44,7 @@ class VehicleState:
     airspeed_mps: true airspeed; groundspeed_mps: horizontal ground speed;
     climb_rate_mps: -velocity_ned[2] (up positive); throttle: applied throttle 0..1.
     alpha_rad, beta_rad: angle of attack and sideslip (0 for the kinematic vehicle).
+    lateral_accel_mps2: body-y specific force (the turn coordinator's "ball"; 0 when coordinated).
     """
 
     time_s: float
@@ -61,6 +62,7 @@ class VehicleState:
     throttle: float
     alpha_rad: float = 0.0
     beta_rad: float = 0.0
+    lateral_accel_mps2: float = 0.0
 
     @property
     def altitude_m(self) -> float:
@@ -97,6 +99,7 @@ class VehicleState:
             "throttle": self.throttle,
             "alpha_rad": self.alpha_rad,
             "beta_rad": self.beta_rad,
+            "lateral_accel_mps2": self.lateral_accel_mps2,
         }
 
 
