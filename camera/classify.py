@@ -10,7 +10,10 @@ shrinks the target to about 0.35 of nominal at the far image corner); without an
 
 Hue is configured in degrees (0-360, wrapping when ``hue_min_deg > hue_max_deg``), saturation and
 value as fractions; the defaults match the bundled target colour (BGR 0, 90, 255: hue 21 deg) and
-reject the renderer's near-colour distractors (washed-out rust/tan, saturated red and amber).
+reject the renderer's near-colour distractors (washed-out rust/tan, saturated red and amber); the
+band reaches 40 deg because over-exposure clips red first and pushes the target's hue up (gain
+1.6: 34 deg). The 5 px opening removes the thin orange rims that anti-aliasing and blur leave
+where red meets green.
 """
 
 from __future__ import annotations
@@ -28,10 +31,10 @@ from camera.render import TargetAppearance
 
 CLASSIFIER_FIELDS: tuple[Field, ...] = (
     Field("hue_min_deg", float, 12.0, lo=0.0, hi=360.0, doc="lowest hue accepted"),
-    Field("hue_max_deg", float, 32.0, lo=0.0, hi=360.0, doc="highest hue (wraps if < min)"),
+    Field("hue_max_deg", float, 40.0, lo=0.0, hi=360.0, doc="highest hue (wraps if < min)"),
     Field("saturation_min", float, 0.70, lo=0.0, hi=1.0, doc="lowest saturation"),
     Field("value_min", float, 0.35, lo=0.0, hi=1.0, doc="lowest value (brightness)"),
-    Field("open_px", int, 3, lo=0, hi=31, doc="morphological opening kernel size (0 = off)"),
+    Field("open_px", int, 5, lo=0, hi=31, doc="morphological opening kernel size (0 = off)"),
     Field("min_area_px", int, 30, lo=1, doc="smallest blob without altitude"),
     Field("max_area_px", int, 50000, lo=1, doc="largest blob without altitude"),
     Field("min_area_fraction", float, 0.2, lo=0.0, doc="smallest blob / nominal target area"),
@@ -58,10 +61,10 @@ class ColourClassifier:
         self,
         *,
         hue_min_deg: float = 12.0,
-        hue_max_deg: float = 32.0,
+        hue_max_deg: float = 40.0,
         saturation_min: float = 0.70,
         value_min: float = 0.35,
-        open_px: int = 3,
+        open_px: int = 5,
         min_area_px: int = 30,
         max_area_px: int = 50000,
         min_area_fraction: float = 0.2,
@@ -130,6 +133,11 @@ class ColourClassifier:
                 f"image: expected (H, W, 3) uint8 BGR, got {image.shape} {image.dtype}"
             )
         m, sat = self.mask(image)
+        if cv2.countNonZero(m) == 0:
+            return []
+        # label only the box around the mask's pixels (usually a small part of the frame)
+        rx, ry, rw, rh = cv2.boundingRect(m)
+        m, sat = m[ry : ry + rh, rx : rx + rw], sat[ry : ry + rh, rx : rx + rw]
         n, labels, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
         if n <= 1:
             return []
@@ -138,14 +146,14 @@ class ColourClassifier:
         area = st[:, cv2.CC_STAT_AREA]
         keep = (area >= lo) & (area <= hi)
         if self.reject_border:
-            h, w = m.shape
-            x, y = st[:, cv2.CC_STAT_LEFT], st[:, cv2.CC_STAT_TOP]
+            h, w = image.shape[:2]
+            x, y = st[:, cv2.CC_STAT_LEFT] + rx, st[:, cv2.CC_STAT_TOP] + ry
             bw, bh = st[:, cv2.CC_STAT_WIDTH], st[:, cv2.CC_STAT_HEIGHT]
             keep &= (x > 0) & (y > 0) & (x + bw < w) & (y + bh < h)
         idx = np.flatnonzero(keep)
         if len(idx) == 0:
             return []
-        centroids = cents[idx + 1].astype(float)
+        centroids = cents[idx + 1].astype(float) + np.array([rx, ry], float)
         bearings = camera.bearing_of_pixel(centroids)
         s0 = self.saturation_min * 255.0
         out = []

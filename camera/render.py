@@ -193,6 +193,7 @@ class GroundScene:
         self.cache_tiles = max(4, int(tile_cache_mb * 2**20 // tile_bytes))
         self._tiles: OrderedDict[tuple[int, int, int], np.ndarray] = OrderedDict()
         self._cells: dict[tuple[int, int], list[Distractor]] = {}
+        self._details: dict[int, np.ndarray] = {}
         a, b = roads.segments
         widths = []
         for road in roads.roads:
@@ -258,14 +259,16 @@ class GroundScene:
             )
         elif u < 0.85:  # close to the target colour: saturated red or amber
             kind, length, width = "near_hue_sat", rng.uniform(3.8, 5.2), rng.uniform(1.6, 2.0)
-            hue = rng.uniform(0.0, 5.0) if rng.uniform() < 0.5 else rng.uniform(40.0, 50.0)
+            hue = rng.uniform(0.0, 5.0) if rng.uniform() < 0.5 else rng.uniform(46.0, 56.0)
             colour = _hsv_to_bgr(hue, rng.uniform(0.85, 1.0), rng.uniform(0.8, 1.0))
         elif u < 0.95:  # target-coloured litter, far too small
             kind, length, width = "litter", rng.uniform(0.2, 0.7), rng.uniform(0.2, 0.7)
             colour = _hsv_to_bgr(rng.uniform(18.0, 24.0), 1.0, 1.0)
-        else:  # target-coloured tarp or roof, far too large
+        else:  # red tarp or roof: a hue below the target's, and far too large
             kind, length, width = "tarp", rng.uniform(11.0, 16.0), rng.uniform(10.0, 14.0)
-            colour = _hsv_to_bgr(rng.uniform(18.0, 24.0), rng.uniform(0.9, 1.0), 1.0)
+            colour = _hsv_to_bgr(
+                rng.uniform(5.0, 9.0), rng.uniform(0.9, 1.0), rng.uniform(0.85, 1.0)
+            )
         return Distractor(centre, heading, float(length), float(width), colour, kind)
 
     def distractors_near(self, ne_min: np.ndarray, ne_max: np.ndarray) -> list[Distractor]:
@@ -301,35 +304,66 @@ class GroundScene:
         return (i + 1) * size - k * s, j * size + k * s
 
     def _noise(self, north: np.ndarray, east: np.ndarray, salt: int, spacing: float) -> np.ndarray:
-        an, kn = _interp_matrix(north, spacing)
-        ae, ke = _interp_matrix(east, spacing)
-        gi, gj = np.meshgrid(
-            np.arange(an.shape[1]) + kn, np.arange(ae.shape[1]) + ke, indexing="ij"
-        )
-        v = _hash_uniform(self.seed, salt, gi, gj) - 0.5
-        return an @ v @ ae.T
+        """Value noise in [-0.5, 0.5] at the texel centres: hashed lattice values every
+        ``spacing`` metres, smoothstep-interpolated separably (gathers, not BLAS: faster on a
+        busy machine and the same everywhere, so tiles join seamlessly)."""
+
+        def axis(coords: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, int]:
+            q = coords / spacing
+            k = np.floor(q).astype(np.int64)
+            f = q - k
+            k0 = int(k.min())
+            return k - k0, (f * f * (3.0 - 2.0 * f)).astype(np.float32), k0, int(k.max()) - k0 + 2
+
+        kn, fn, n0, nn = axis(north)
+        ke, fe, e0, ne = axis(east)
+        gi, gj = np.meshgrid(np.arange(nn) + n0, np.arange(ne) + e0, indexing="ij")
+        v = (_hash_uniform(self.seed, salt, gi, gj) - 0.5).astype(np.float32)
+        rows = v[kn] + (v[kn + 1] - v[kn]) * fn[:, None]
+        return rows[:, ke] + (rows[:, ke + 1] - rows[:, ke]) * fe[None, :]
+
+    def _detail(self, level: int) -> np.ndarray:
+        """Fine brightness detail (tile_px, tile_px) float32, periodic over one tile so every
+        tile reuses it (octaves of about 3, 1.1 and 0.55 m plus per-texel grain at level 0)."""
+        d = self._details.get(level)
+        if d is not None:
+            return d
+        n, s = self.tile_px, self.texel_m * 2**level
+        size = n * s
+        centres = np.arange(n) + 0.5
+        total = np.zeros((n, n))
+        for salt, spacing, amp in ((5, 3.0, 0.6), (6, 1.1, 0.5), (7, 0.55, 0.4)):
+            cells = max(1, round(size / spacing))
+            if size / cells < 2.0 * s:
+                continue
+            m, k0 = _interp_matrix(centres, n / cells)
+            k = (np.arange(m.shape[1]) + k0) % cells
+            gi, gj = np.meshgrid(k, k, indexing="ij")
+            v = _hash_uniform(self.seed, salt + 16 * level, gi, gj) - 0.5
+            total += amp * (m @ v @ m.T)
+        factor = 1.0 + 0.45 * total
+        if level == 0:
+            gi, gj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+            factor += (_hash_uniform(self.seed, 8, gi, gj) - 0.5) * 0.08
+        d = factor.astype(np.float32)[..., None]
+        self._details[level] = d
+        return d
 
     def _make_tile(self, level: int, i: int, j: int) -> np.ndarray:
         s = self.texel_m * 2**level
         north, east = self.texel_centres(level, i, j)
-        octave = lambda salt, spacing: (  # noqa: E731
-            self._noise(north, east, salt, spacing) if spacing >= 2.0 * s else 0.0
-        )
+
+        def octave(salt: int, spacing: float) -> np.ndarray | float:
+            return self._noise(north, east, salt, spacing) if spacing >= 2.0 * s else 0.0
+
         soil = octave(1, 70.0) + 0.5 * octave(2, 23.0) + 0.25 * octave(3, 7.0)
-        m = np.clip((soil - 0.12) / 0.12 + 0.5, 0.0, 1.0)[..., None]
-        g_mix = np.clip(0.5 + 1.5 * octave(4, 31.0), 0.0, 1.0)
-        g_mix = np.broadcast_to(g_mix, (self.tile_px, self.tile_px))[..., None]
-        grass = GRASS_BGR[0] * (1.0 - g_mix) + GRASS_BGR[1] * g_mix
-        detail = 0.6 * octave(5, 3.0) + 0.5 * octave(6, 1.1) + 0.4 * octave(7, 0.55)
-        img = (grass * (1.0 - m) + SOIL_BGR * m) * (1.0 + np.asarray(detail)[..., None] * 0.45)
-        if level == 0:
-            gi, gj = np.meshgrid(
-                np.arange(self.tile_px) + i * self.tile_px,
-                np.arange(self.tile_px) + j * self.tile_px,
-                indexing="ij",
-            )
-            img = img + (_hash_uniform(self.seed, 8, gi, gj)[..., None] - 0.5) * 8.0
-        tile = np.clip(img, 0.0, 255.0).astype(np.uint8)
+        m = np.clip((soil - 0.12) / 0.12 + 0.5, 0.0, 1.0).astype(np.float32)[..., None]
+        g_mix = np.clip(0.5 + 1.5 * octave(4, 31.0), 0.0, 1.0).astype(np.float32)[..., None]
+        g0, g1, soil_c = (c.astype(np.float32) for c in (*GRASS_BGR, SOIL_BGR))
+        img = g0 + (g1 - g0) * g_mix
+        img += (soil_c - img) * m
+        img *= self._detail(level)
+        tile = np.ascontiguousarray(np.clip(img, 0.0, 255.0), dtype=np.uint8)
         self._draw_roads(tile, level, i, j)
         if self.distractors:
             self._draw_distractors(tile, level, i, j)
