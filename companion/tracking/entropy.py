@@ -242,13 +242,14 @@ class GridQuadrature:
     posterior's support, integrated by the trapezoid rule.
 
     The support is the box around the particles whose posterior weight exceeds ``weight_floor``
-    times the largest, padded by ``pad_sigmas`` local scales ``s = min(motion sigma, smallest
-    posterior standard deviation)``. The spacing is ``spacing[d-1] * s``, coarsened up to ``s`` when
-    the grid would exceed ``max_nodes[d-1]``; if even that does not fit, or ``loglik_fn`` is None,
-    the result is ``boers``. For a Gaussian the trapezoid error at spacing ``h`` is about
-    ``exp(-2 pi^2 s^2 / h^2)`` (< 1e-8 at h = s), so the error left is that of (13) itself.
-    With an isotropic-Gaussian-mixture motion model the 2-D mixture uses the separable kernel
-    (``isotropic_mixture_log_density_grid``), still exact.
+    times the largest, padded by ``pad_sigmas`` motion sigmas (not by the particles' own spread,
+    which means nothing when a few particles carry the weight). With the local scale
+    ``s = min(motion sigma, smallest posterior standard deviation)`` the spacing is
+    ``spacing[d-1] * s``, coarsened up to ``s`` when the grid would exceed ``max_nodes[d-1]``; if
+    even that does not fit, or ``loglik_fn`` is None, the result is ``boers``. For a Gaussian the
+    trapezoid error at spacing ``h`` is about ``exp(-2 pi^2 s^2 / h^2)`` (< 1e-8 at h = s), so the
+    error left is that of (13) itself. With an isotropic-Gaussian-mixture motion model the 2-D
+    mixture uses the separable kernel (``isotropic_mixture_log_density_grid``), still exact.
     """
 
     spacing: tuple[float, float] = (0.25, 0.5)
@@ -270,8 +271,9 @@ class GridQuadrature:
         s = min(motion.sigma(dt), math.sqrt(max(float(eig[0]), 0.0)))
         if not s > 0.0:
             return None
-        lo = pts.min(axis=0) - self.pad_sigmas * s
-        hi = pts.max(axis=0) + self.pad_sigmas * s
+        pad = self.pad_sigmas * motion.sigma(dt)  # (13) spreads sigma beyond every old particle
+        lo = pts.min(axis=0) - pad
+        hi = pts.max(axis=0) + pad
         budget = self.max_nodes[min(d, 2) - 1]
         h = self.spacing[min(d, 2) - 1] * s
         if np.prod(np.ceil((hi - lo) / h) + 1) > budget:

@@ -30,6 +30,7 @@ DENSE_MAX_PAIRS = (
     300_000  # "auto" may use the truncated path above this many (point, component) pairs
 )
 TRUNCATE_MAX_FRACTION = 0.3  # ... when at most this fraction of the pairs is within reach
+GRID_FACTOR_FLOOR = -230.0  # separable grid path: smaller kernel/weight factors are dropped
 DENSE_CHUNK_PAIRS = 1_000_000  # the dense path works on row blocks of at most this many pairs
 
 
@@ -246,11 +247,15 @@ def isotropic_mixture_log_density_grid(
     if len(axes) != 2:
         raise ValueError("grid mixture supports 1-D and 2-D")
     shift = float(np.max(log_w))
-    w = np.exp(np.maximum(log_w - shift, EXP_CLIP))
-    g = [
-        np.exp(np.maximum((-0.5 / var) * (a[:, None] - means[None, :, k]) ** 2, EXP_CLIP))
-        for k, a in enumerate(axes)
-    ]
+    # factors below exp(-230) are set to 0 so that no product of three factors is subnormal
+    # (subnormal arithmetic makes the matrix product ~50x slower); they are < 1e-100 of the peak
+    rel = log_w - shift
+    use = rel > GRID_FACTOR_FLOOR
+    means, w = means[use], np.exp(rel[use])
+    g = []
+    for k, a in enumerate(axes):
+        arg = (-0.5 / var) * (a[:, None] - means[None, :, k]) ** 2
+        g.append(np.where(arg > GRID_FACTOR_FLOOR, np.exp(np.maximum(arg, EXP_CLIP)), 0.0))
     q = (g[0] * w[None, :]) @ g[1].T
     with np.errstate(divide="ignore"):
         return np.log(q) + shift + _log_kernel_const(2, var)
