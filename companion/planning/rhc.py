@@ -20,6 +20,12 @@ Two modes compute the same estimator:
   one array operation. Columns that are provably identical (candidates sharing a control prefix,
   samples that saw nothing from the same parent) are computed once.
 
+``tie_break="distance"``: when candidates cannot be told apart (their 3-sigma intervals overlap
+the best one's), choose among those the one ending nearest the predicted target mean at the end
+of the horizon. Without it a target beyond the horizon's reach makes every candidate cost the
+same and the choice is noise (the finite horizon's myopia); with it the plane closes in until the
+entropy costs differ. ``none`` (default) is the paper's plain argmin.
+
 ``adaptive``: draw further batches of samples until the best candidate's 3-sigma interval
 separates from the runner-up's or ``max_samples`` is reached (end of section III-A).
 
@@ -44,6 +50,7 @@ from companion.tracking.particles import ParticleSet, normalize_log_weights
 from companion.tracking.resampling import systematic
 
 MODES = ("fast", "faithful")
+TIE_BREAKS = ("none", "distance")
 
 
 @dataclass(frozen=True)
@@ -59,6 +66,7 @@ class RhcConfig:
     adaptive: bool = False
     max_samples: int = 100
     sample_batch: int = 10
+    tie_break: str = "none"
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -69,6 +77,8 @@ class RhcConfig:
             raise ValueError("n_samples must be >= 2 (the bound needs sigma_N / sqrt(N_s - 1))")
         if not self.dt_s > 0.0:
             raise ValueError("dt_s must be > 0")
+        if self.tie_break not in TIE_BREAKS:
+            raise ValueError(f"tie_break must be one of {TIE_BREAKS}, got {self.tie_break!r}")
 
 
 def candidate_controls(u_max: float, n_u: int, n_c: int, horizon_steps: int) -> np.ndarray:
@@ -193,6 +203,14 @@ class RecedingHorizonPlanner:
                 ev = ev.concat(self.evaluate(state, positions, log_weights, controls, rng, more))
         mean, bound = cost_statistics(ev.costs)
         best = int(np.argmin(mean))
+        rollout = self.platform.rollout(state, controls, cfg.dt_s)
+        if cfg.tie_break == "distance":
+            tied = mean - bound <= mean[best] + bound[best]
+            if np.count_nonzero(tied) > 1:
+                aim = self.predicted_mean(positions, log_weights, rng)
+                end = np.stack([rollout.north[:, -1], rollout.east[:, -1]], axis=1)
+                dist = np.where(tied, np.linalg.norm(end - aim, axis=1), np.inf)
+                best = int(np.argmin(dist))
         return Plan(
             controls,
             best,
@@ -201,8 +219,17 @@ class RecedingHorizonPlanner:
             ev.detected.mean(axis=1),
             ev.step_entropy.mean(axis=1),
             ev.costs.shape[1],
-            self.platform.rollout(state, controls, cfg.dt_s),
+            rollout,
         )
+
+    def predicted_mean(
+        self, positions: np.ndarray, log_weights: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
+        """The filter mean predicted to the end of the horizon (no observations)."""
+        x = np.asarray(positions, float).reshape(-1, 2)
+        for _ in range(self.config.horizon_steps):
+            x = self.motion.sample(x, self.config.dt_s, rng)
+        return np.exp(normalize_log_weights(np.asarray(log_weights, float))) @ x
 
     def evaluate(
         self,
