@@ -26,9 +26,7 @@ from scipy.spatial import cKDTree
 from camera.roads import RoadNetwork
 
 EXP_CLIP = -700.0
-DENSE_MAX_PAIRS = (
-    300_000  # "auto" may use the truncated path above this many (point, component) pairs
-)
+DENSE_MAX_PAIRS = 50_000  # "auto" may use the truncated path above this many (point, comp.) pairs
 TRUNCATE_MAX_FRACTION = 0.3  # ... when at most this fraction of the pairs is within reach
 GRID_FACTOR_FLOOR = -230.0  # separable grid path: smaller kernel/weight factors are dropped
 DENSE_CHUNK_PAIRS = 1_000_000  # the dense path works on row blocks of at most this many pairs
@@ -262,20 +260,28 @@ def isotropic_mixture_log_density_grid(
 
 
 def _dense_mixture(xn: np.ndarray, means: np.ndarray, clw: np.ndarray, var: float) -> np.ndarray:
-    """Exact mixture log-density: all pairs, squared distances by one matrix product."""
+    """Exact mixture log-density over all pairs, built in place on one ``(M, K)`` array:
+    ``arg = log w_j - |x - m_j|^2 / (2 var)`` (shifted by the largest ``log w``) from one matrix
+    product; rows whose every term underflows are redone with their own maximum."""
     centre = means.mean(axis=0)
     a = xn - centre
     b = means - centre
-    d2 = np.sum(a * a, axis=1)[:, None] + np.sum(b * b, axis=1)[None, :] - 2.0 * (a @ b.T)
-    np.maximum(d2, 0.0, out=d2)
     shift = float(np.max(clw))
-    arg = (clw - shift)[None, :] - (0.5 / var) * d2
-    row_max = np.max(arg, axis=1)
-    row_max = np.where(np.isfinite(row_max), row_max, 0.0)
-    arg -= row_max[:, None]
+    inv = 1.0 / var
+    arg = a @ (b.T * inv)
+    arg -= (0.5 * inv) * np.sum(a * a, axis=1)[:, None]
+    arg -= ((0.5 * inv) * np.sum(b * b, axis=1) - (clw - shift))[None, :]
+    np.minimum(arg, 0.0, out=arg)  # rounding can make |x - m|^2 slightly negative
     np.maximum(arg, EXP_CLIP, out=arg)
     s = np.exp(arg, out=arg).sum(axis=1)
-    return np.log(s) + row_max + shift + _log_kernel_const(xn.shape[1], var)
+    out = np.log(s, where=s > 0.0, out=np.full(len(xn), -np.inf))
+    low = s < 1e-290
+    if np.any(low):  # far from every component: exact with a per-row shift
+        d2 = np.sum((a[low][:, None, :] - b[None, :, :]) ** 2, axis=2)
+        la = (clw - shift)[None, :] - (0.5 * inv) * d2
+        m = la.max(axis=1)
+        out[low] = m + np.log(np.sum(np.exp(np.maximum(la - m[:, None], EXP_CLIP)), axis=1))
+    return out + shift + _log_kernel_const(xn.shape[1], var)
 
 
 def _truncated_mixture(
