@@ -169,6 +169,29 @@ def _hsv_to_bgr(h_deg: float, s: float, v: float) -> tuple[float, float, float]:
     return (255.0 * b, 255.0 * g, 255.0 * r)
 
 
+def _inset_convex(poly: np.ndarray, d: float) -> np.ndarray:
+    """Move every edge of a convex polygon (M, 2) inward by ``d``: OpenCV's fill includes the
+    samples on both edges, so filling the inset polygon covers the true area on average."""
+    p = np.asarray(poly, float)
+    e = np.roll(p, -1, axis=0) - p
+    area2 = float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
+    if abs(area2) < 1e-9:
+        return p
+    n = np.column_stack([-e[:, 1], e[:, 0]]) * math.copysign(1.0, area2)  # inward normals
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    q = p + d * n  # a point on each shifted edge line (edge i from p[i] along e[i])
+    out = np.empty_like(p)
+    for i in range(len(p)):
+        j = i - 1  # previous edge meets edge i at vertex i
+        a = np.column_stack([e[j], -e[i]])
+        if abs(np.linalg.det(a)) < 1e-12:
+            out[i] = p[i] + d * n[i]
+            continue
+        t = np.linalg.solve(a, q[i] - q[j])
+        out[i] = q[j] + t[0] * e[j]
+    return out
+
+
 class GroundScene:
     """Procedural ground appearance over the road network, generated per tile on demand."""
 
@@ -563,7 +586,7 @@ class SceneRenderer:
         ss = _SUPERSAMPLE
         mask = np.zeros(((y1 - y0 + 1) * ss, (x1 - x0 + 1) * ss), np.uint8)
         # pixel (x, y) covers [x - 0.5, x + 0.5]; supersampled pixel centres at (k + 0.5) / ss
-        sub = ((px - [x0 - 0.5, y0 - 0.5]) * ss - 0.5) * 16
+        sub = _inset_convex((px - [x0 - 0.5, y0 - 0.5]) * ss - 0.5, 0.5) * 16
         cv2.fillConvexPoly(mask, np.round(sub).astype(np.int32), 255, cv2.LINE_8, 4)
         alpha = cv2.resize(mask, (x1 - x0 + 1, y1 - y0 + 1), interpolation=cv2.INTER_AREA)
         roi = img[y0 : y1 + 1, x0 : x1 + 1]
