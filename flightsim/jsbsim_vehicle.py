@@ -10,6 +10,7 @@ accelerations), so a scenario starts airborne without a transient.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -98,6 +99,7 @@ class JSBSimVehicle:
             raise ConfigError(f"aircraft {aircraft!r}: JSBSim property missing: {missing[0]}")
         self._steps = 0
         self._t_target = 0.0
+        self._wind_fps = (0.0, 0.0, 0.0)
         self._act = np.zeros(4)  # lagged aileron, elevator, rudder, throttle
         self._trim = Controls()
 
@@ -112,18 +114,17 @@ class JSBSimVehicle:
         fdm["ic/lat-geod-deg"] = float(lat)
         fdm["ic/long-gc-deg"] = float(lon)
         fdm["ic/h-sl-ft"] = float(alt) / FT
-        fdm["ic/psi-true-rad"] = float(initial.heading_rad)
         fdm["ic/phi-rad"] = 0.0
         fdm["ic/beta-rad"] = 0.0
         fdm["ic/p-rad_sec"] = 0.0
         fdm["ic/q-rad_sec"] = 0.0
         fdm["ic/r-rad_sec"] = 0.0
         fdm["ic/gamma-rad"] = 0.0
-        fdm["ic/vt-fps"] = float(initial.airspeed_mps) / FT
         vn, ve, vd = (float(v) / FT for v in wind.velocity_ned)
-        fdm["atmosphere/wind-north-fps"] = vn
-        fdm["atmosphere/wind-east-fps"] = ve
-        fdm["atmosphere/wind-down-fps"] = vd
+        self._wind_fps = (0.0, 0.0, 0.0)
+        self._set_wind()  # trim in still air (a steady wind does not change the air-relative trim)
+        fdm["ic/vt-fps"] = float(initial.airspeed_mps) / FT
+        fdm["ic/psi-true-rad"] = float(initial.heading_rad)  # last: beta/gamma setters move psi
         if wind.turbulence in TURBULENCE:
             speed, severity = TURBULENCE[wind.turbulence]
             fdm["atmosphere/turb-type"] = 3
@@ -136,10 +137,26 @@ class JSBSimVehicle:
         t = self._trim
         self._act = np.array([t.aileron, t.elevator, t.rudder, t.throttle])
         self._write(self._act)
+        # start with the ground velocity = trimmed air velocity + wind, then turn the wind on
+        alpha = fdm["ic/alpha-rad"]
+        v_air = float(initial.airspeed_mps) / FT
+        c, s = math.cos(initial.heading_rad), math.sin(initial.heading_rad)
+        ca, sa = math.cos(alpha), math.sin(alpha)
+        # NED -> body for (roll 0, pitch alpha, yaw heading)
+        w_fwd = c * vn + s * ve
+        w_right = -s * vn + c * ve
+        fdm["ic/u-fps"] = v_air * ca + ca * w_fwd - sa * vd
+        fdm["ic/v-fps"] = w_right
+        fdm["ic/w-fps"] = v_air * sa + sa * w_fwd + ca * vd
         fdm.run_ic()
+        self._wind_fps = (vn, ve, vd)
+        self._set_wind()
         self._steps = 0
         self._t_target = 0.0
-        return self.state()
+        # JSBSim's air data refresh at the first step; report the trimmed values at time 0
+        return dataclasses.replace(
+            self.state(), airspeed_mps=float(initial.airspeed_mps), alpha_rad=alpha, beta_rad=0.0
+        )
 
     def trim_controls(self) -> Controls:
         return self._trim
@@ -205,6 +222,12 @@ class JSBSimVehicle:
         n["fcs/elevator-cmd-norm"].set_double_value(float(act[1]))
         n["fcs/rudder-cmd-norm"].set_double_value(float(act[2]))
         n["fcs/throttle-pos-norm"].set_double_value(float(act[3]))
+
+    def _set_wind(self) -> None:
+        vn, ve, vd = self._wind_fps
+        self.fdm["atmosphere/wind-north-fps"] = vn
+        self.fdm["atmosphere/wind-east-fps"] = ve
+        self.fdm["atmosphere/wind-down-fps"] = vd
 
     def _residual(self, x: np.ndarray) -> np.ndarray:
         fdm = self.fdm

@@ -189,12 +189,12 @@ class Simulation:
         seq = self._seq
         self._seq += 1
         if self.camera_kind == "model":
-            return Frame(seq, state.time_s, pose, None, self._sample_detections(pose, truth))
+            return Frame(seq, state.time_s, pose, None, self.sample_detections(pose, truth))
         assert self.renderer is not None
         image = self.renderer.render(pose, truth.position_ne, truth.heading_rad, self.render_rng)
         return Frame(seq, state.time_s, pose, image, None)
 
-    def _sample_detections(self, pose: Pose, truth: TargetTruth) -> list[np.ndarray]:
+    def sample_detections(self, pose: Pose, truth: TargetTruth) -> list[np.ndarray]:
         """Eq. (18): in the footprint, detected with 1 - P_miss, bearing + N(0, sigma^2)."""
         s = self.scenario.sensor
         target = truth.position_ne[None, :]
