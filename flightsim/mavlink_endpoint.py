@@ -298,6 +298,7 @@ class MavlinkEndpoint:
         self.loiter_radius_m = loiter_radius_m
         self.max_roll_deg = max_roll_deg
         self.heading_target: tuple[float, float] | None = None  # (heading rad, lateral accel)
+        self._after_ack: list[str] = []
         self.signing_key = signing_key
         self.unix_base_s = time.time()  # SYSTEM_TIME unix time = wall clock at start + sim time
         self.links: list[Link] = []
@@ -672,7 +673,9 @@ class MavlinkEndpoint:
         seq, session, opcode = struct.unpack_from("<HBB", payload)
         error = _FTP_ERR_FILE_NOT_FOUND if opcode in _FTP_OPEN_OPS else _FTP_ERR_FAIL
         reply = bytearray(251)
-        struct.pack_into("<HBBBBBBI", reply, 0, (seq + 1) & 0xFFFF, session, _FTP_NAK, 1, opcode)
+        struct.pack_into(
+            "<HBBBBBBI", reply, 0, (seq + 1) & 0xFFFF, session, _FTP_NAK, 1, opcode, 0, 0, 0
+        )
         reply[12] = error
         self._send(
             link,
@@ -776,6 +779,7 @@ class MavlinkEndpoint:
         else:
             p += [msg.param5, msg.param6, msg.param7]
         handler = self._commands.get(cmd)
+        self._after_ack = []
         if handler is None:
             self.stats.commands_unsupported += 1
             result = mavlink.MAV_RESULT_UNSUPPORTED
@@ -787,6 +791,8 @@ class MavlinkEndpoint:
                 cmd, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
             ),
         )
+        for name in self._after_ack:  # requested messages follow the ACK, as in ArduPilot
+            self._send_named(link, name)
 
     def _cmd_do_set_mode(self, link: Link, p: list, is_int: bool, msg: Any) -> int:
         return self._set_mode_common(int(p[0]), int(p[1]))
@@ -877,16 +883,17 @@ class MavlinkEndpoint:
 
     def _cmd_request_message(self, link: Link, p: list, is_int: bool, msg: Any) -> int:
         name = _message_name(int(p[0]))
-        if name is None or not self._send_named(link, name):
+        if name is None or not hasattr(self, "_msg_" + name.lower()):
             return mavlink.MAV_RESULT_DENIED
+        self._after_ack.append(name)
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cmd_request_version(self, link: Link, p: list, is_int: bool, msg: Any) -> int:
-        self._send_named(link, "AUTOPILOT_VERSION")
+        self._after_ack.append("AUTOPILOT_VERSION")
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _cmd_request_protocol(self, link: Link, p: list, is_int: bool, msg: Any) -> int:
-        self._send_named(link, "PROTOCOL_VERSION")
+        self._after_ack.append("PROTOCOL_VERSION")
         return mavlink.MAV_RESULT_ACCEPTED
 
     _commands: ClassVar[dict[int, Callable[..., int]]] = {
