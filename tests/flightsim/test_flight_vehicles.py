@@ -18,9 +18,9 @@ def make(kind: str) -> Vehicle:
     return JSBSimVehicle("infotrack_uav", HOME) if kind == "jsbsim" else KinematicVehicle()
 
 
-def fly_script(vehicle: Vehicle, wind: Wind = Wind()) -> list:
+def fly_script(vehicle: Vehicle, wind: Wind | None = None) -> list:
     """One script for any backend: 5 s wings level, 15 s at +20 deg, 15 s at -20 deg (GUIDED)."""
-    state = vehicle.reset(START, wind, seed=1)
+    state = vehicle.reset(START, wind or Wind(), seed=1)
     ap = Autopilot()
     ap.reset(state, vehicle.trim_controls(), STABILIZE)
     assert ap.set_mode(GUIDED)
@@ -38,7 +38,7 @@ def fly_script(vehicle: Vehicle, wind: Wind = Wind()) -> list:
 @pytest.mark.parametrize("kind", ["jsbsim", "kinematic"])
 def test_same_script_flies_both_vehicles(kind):
     log = fly_script(make(kind))
-    for target_deg, state in log:
+    for _, state in log:
         assert abs(state.altitude_m - 150.0) < 3.0
         assert abs(state.airspeed_mps - 20.0) < 1.0
     # at the end of each segment the roll is on target and the turn goes the commanded way
