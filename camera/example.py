@@ -79,13 +79,9 @@ def footprint_map(
     lo, hi = allp.min(axis=0) - 40.0, allp.max(axis=0) + 40.0
     scene = renderer.scene
     extent = float(np.max(hi - lo))
-    level = max(0, math.ceil(math.log2(max(extent / (max_px * scene.texel_m), 1e-9))))
-    size = scene.tile_size_m(level)
-    i0, j0 = np.floor(lo / size).astype(int)
-    i1, j1 = np.floor(hi / size).astype(int)
-    mosaic = scene.mosaic(level, int(i0), int(i1), int(j0), int(j1))
-    s = scene.texel_m * 2**level
-    top, left = (i1 + 1) * size, j0 * size
+    key = scene.cover(lo, hi, max_px)
+    mosaic = scene.mosaic(*key)
+    top, left, s = scene.mosaic_origin(key)
 
     def to_px(ne: np.ndarray) -> np.ndarray:
         ne = np.atleast_2d(ne)

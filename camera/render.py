@@ -441,6 +441,24 @@ class GroundScene:
                 tile, np.round(quad * 8).astype(np.int32), d.colour_bgr, cv2.LINE_AA, 3
             )
 
+    def cover(
+        self, lo: np.ndarray, hi: np.ndarray, max_texels: int = _MAX_MOSAIC
+    ) -> tuple[int, int, int, int, int]:
+        """Mosaic key (level, i0, i1, j0, j1): the tiles covering the north/east box [lo, hi]
+        at the finest level whose texels keep the box within ``max_texels`` on a side."""
+        extent = float(np.max(np.asarray(hi) - np.asarray(lo)))
+        level = max(0, math.ceil(math.log2(max(extent / (max_texels * self.texel_m), 1e-9))))
+        size = self.tile_size_m(level)
+        i0, j0 = np.floor(np.asarray(lo) / size).astype(int)
+        i1, j1 = np.floor(np.asarray(hi) / size).astype(int)
+        return level, int(i0), int(i1), int(j0), int(j1)
+
+    def mosaic_origin(self, key: tuple[int, int, int, int, int]) -> tuple[float, float, float]:
+        """(north of the top edge, east of the left edge, texel size) of mosaic ``key``."""
+        level, _, i1, j0, _ = key
+        size = self.tile_size_m(level)
+        return (i1 + 1) * size, j0 * size, self.texel_m * 2**level
+
     def mosaic(self, level: int, i0: int, i1: int, j0: int, j1: int) -> np.ndarray:
         """Tiles i0..i1 (north index) x j0..j1 (east index) assembled, north at the top."""
         t = self.tile_px
@@ -530,20 +548,12 @@ class SceneRenderer:
         fp = self.camera.footprint(pose, max_range_m=self.max_range_m)
         if fp.empty:
             return np.full((h, w, 3), self.haze_bgr, np.uint8)
-        s0 = self.scene.texel_m
-        lo, hi = fp.polygon.min(axis=0), fp.polygon.max(axis=0)
-        extent = float(np.max(hi - lo))
-        level = max(0, math.ceil(math.log2(max(extent / (_MAX_MOSAIC * s0), 1e-9))))
-        size = self.scene.tile_size_m(level)
-        i0, j0 = np.floor(lo / size).astype(int)
-        i1, j1 = np.floor(hi / size).astype(int)
-        key = (level, int(i0), int(i1), int(j0), int(j1))
+        key = self.scene.cover(fp.polygon.min(axis=0), fp.polygon.max(axis=0), _MAX_MOSAIC)
         if key != self._mosaic_key:
             self._mosaic = self.scene.mosaic(*key)
             self._mosaic_key = key
-        s = s0 * 2**level
         # texel (col, row) -> ground (north, east): north = top - (row + 0.5) s, east = left + ...
-        top, left = (i1 + 1) * size, j0 * size
+        top, left, s = self.scene.mosaic_origin(key)
         texel_to_ground = np.array([[0.0, -s, top - 0.5 * s], [s, 0.0, left + 0.5 * s], [0, 0, 1]])
         m = self.ground_to_image(pose) @ texel_to_ground
         return cv2.warpPerspective(
