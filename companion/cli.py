@@ -11,6 +11,7 @@ from camera.config import subcommand_cli  # noqa: E402
 
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "companion.app.experiments",
+    "companion.app.live",
 )  # subcommand modules are added here as they land
 
 main = subcommand_cli(

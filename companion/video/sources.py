@@ -139,3 +139,108 @@ class OpenCVSource(FrameSource):
                 next_t += self._period
                 self._stop.wait(max(0.0, next_t - time.monotonic()))
         self._cap.release()
+
+
+class SimStreamSource(FrameSource):
+    """The flightsim frame stream (``sim://HOST:PORT``): frames carry their exact sim timestamps.
+
+    Gaps in the sequence numbers are frames the server dropped for us (counted as ``lost``); an
+    undecodable frame is counted as ``corrupt`` and skipped. A closed connection is retried
+    every ``retry_s`` (counted as ``reconnects``) so tracking resumes when the stream returns.
+    """
+
+    name = "sim-stream"
+
+    def __init__(
+        self,
+        host: str,
+        port: int,
+        queue_size: int = 4,
+        retry_s: float = 0.5,
+        connect_timeout_s: float = 5.0,
+    ) -> None:
+        super().__init__(queue_size)
+        self.host, self.port = host, port
+        self.retry_s = retry_s
+        self._sock = None
+        self._last_seq: int | None = None
+        self._connect(connect_timeout_s)
+
+    @classmethod
+    def from_uri(cls, uri: str, **kw) -> SimStreamSource:
+        rest = uri[len("sim://") :]
+        host, _, port = rest.rpartition(":")
+        if not host or not port.isdigit():
+            raise UserError(f"--video {uri}: expected sim://HOST:PORT")
+        return cls(host, int(port), **kw)
+
+    def _connect(self, timeout_s: float) -> None:
+        import socket
+
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                self._sock = socket.create_connection((self.host, self.port), timeout=2.0)
+                self._sock.settimeout(None)  # close() shuts the socket down to unblock reads
+                return
+            except OSError as exc:
+                if time.monotonic() >= deadline:
+                    raise UserError(
+                        f"--video sim://{self.host}:{self.port}: cannot connect: "
+                        f"{exc.strerror or exc}"
+                    ) from None
+                time.sleep(0.1)
+
+    def _run(self) -> None:
+        import socket
+
+        from camera.frame_wire import read_frame
+
+        while not self._stop.is_set():
+            if self._sock is None:
+                try:
+                    self._sock = socket.create_connection((self.host, self.port), timeout=1.0)
+                    self._sock.settimeout(None)
+                    self.counters["reconnects"] += 1
+                except OSError:
+                    self._stop.wait(self.retry_s)
+                    continue
+            try:
+                header, image = read_frame(self._sock)
+            except ValueError:
+                self.counters["corrupt"] += 1
+                self._drop_connection()  # framing lost: resynchronise on a new connection
+                continue
+            except (ConnectionError, OSError):
+                self._drop_connection()
+                continue
+            if self._last_seq is not None and header.seq > self._last_seq + 1:
+                self.counters["lost"] += header.seq - self._last_seq - 1
+            self._last_seq = header.seq
+            self._push(VideoFrame(header.seq, header.timestamp_us * 1e-6, image))
+
+    def _drop_connection(self) -> None:
+        if self._sock is not None:
+            try:
+                self._sock.shutdown(2)  # SHUT_RDWR: wakes a blocked read
+            except OSError:
+                pass
+            try:
+                self._sock.close()
+            except OSError:
+                pass
+        self._sock = None
+
+    def close(self) -> None:
+        self._stop.set()
+        self._drop_connection()
+        super().close()
+
+
+def open_source(
+    uri: str, to_boot: Callable[[float], float | None], latency_s: float = 0.0
+) -> FrameSource:
+    """``sim://HOST:PORT`` or anything OpenCV opens (index, /dev/videoN, URL, file)."""
+    if uri.startswith("sim://"):
+        return SimStreamSource.from_uri(uri)
+    return OpenCVSource(uri, to_boot, latency_s)

@@ -1,0 +1,188 @@
+"""The companion's view of a scenario file: the sections it uses, validated with one-line errors.
+
+The companion reads the shared tables through the camera package's schemas (``[home]``,
+``[camera]``, ``[[world.roads]]``, ``[classifier]``, ``[render.target]`` for the target's size) and
+owns ``[prior]``, ``[tracker]``, ``[planner]`` and ``[companion]``. Other sections belong to the
+simulator and are not read here. Without a file every value has its default.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from camera.classify import ColourClassifier
+from camera.config import ConfigError, Field, in_file, load_toml, read_table
+from camera.geodesy import Home
+from camera.geometry import CameraModel
+from camera.render import TargetAppearance
+from camera.roads import RoadNetwork, roads_from_config
+
+PRIOR_FIELDS = (
+    Field("centre_ne_m", list, [0.0, 0.0], doc="centre of the uniform prior [north_m, east_m]"),
+    Field("size_m", list, [300.0, 200.0], doc="extent of the uniform prior [north_m, east_m]"),
+)
+TRACKER_FIELDS = (
+    Field("particles", int, 1000, lo=10, hi=200000, doc="particle count"),
+    Field("estimator", str, "default", doc="entropy estimator name (see companion.tracking)"),
+    Field(
+        "motion",
+        str,
+        "auto",
+        choices=("auto", "road", "random_walk"),
+        doc="target motion model; auto = road when the world has roads",
+    ),
+    Field("v_nom_mps", float, 15.0, lo=0.0, hi=60.0, doc="nominal speed along a road (eq. 16)"),
+    Field(
+        "random_var_m2_per_s",
+        float,
+        5.0,
+        lo=0.0,
+        lo_open=True,
+        hi=1e4,
+        doc="random-motion variance growth per axis (Table 2's V_t Delta)",
+    ),
+    Field("p_miss", float, 0.1, lo=0.0, hi=1.0, hi_open=True, doc="P_miss of eq. (18)"),
+    Field("bearing_sigma_deg", float, 2.5, lo=0.0, lo_open=True, hi=45.0, doc="bearing noise"),
+    Field(
+        "false_alarm_prob",
+        float,
+        0.02,
+        lo=0.0,
+        hi=1.0,
+        hi_open=True,
+        doc="per-frame probability of a clutter detection",
+    ),
+    Field(
+        "attitude_sigma_deg",
+        float,
+        1.0,
+        lo=0.0,
+        hi=45.0,
+        doc="attitude uncertainty inflating the bearing sigma",
+    ),
+    Field("plan_particles", int, 500, lo=10, hi=20000, doc="particles handed to the planner"),
+)
+PLANNER_FIELDS = (
+    Field("controller", str, "rhc", choices=("rhc", "proportional"), doc="control law"),
+    Field("n_u", int, 5, lo=1, hi=21, doc="turn rates per decision"),
+    Field("n_c", int, 3, lo=1, hi=50, doc="steps each turn rate is held"),
+    Field("horizon_steps", int, 6, lo=1, hi=50, doc="horizon T in steps"),
+    Field("dt_s", float, 1.0, lo=0.05, hi=10.0, doc="planning step and control period"),
+    Field("n_samples", int, 20, lo=2, hi=1000, doc="sampled observation sequences N_s"),
+    Field("mode", str, "fast", choices=("fast", "faithful"), doc="planner implementation"),
+    Field("u_max_rad_s", float, 0.2, lo=0.01, hi=1.0, doc="turn-rate limit"),
+    Field("gain_per_s", float, 0.5, lo=0.0, lo_open=True, hi=10.0, doc="proportional gain"),
+    Field("max_roll_deg", float, 35.0, lo=1.0, hi=60.0, doc="roll setpoint limit"),
+)
+COMPANION_FIELDS = (
+    Field("telemetry_hz", float, 50.0, lo=25.0, hi=200.0, doc="ATTITUDE/GLOBAL_POSITION_INT rate"),
+    Field("setpoint_hz", float, 10.0, lo=2.0, hi=50.0, doc="SET_ATTITUDE_TARGET stream rate"),
+    Field("publish_hz", float, 2.0, lo=0.1, hi=20.0, doc="estimate publication rate"),
+    Field("adsb", bool, False, doc="also publish the estimate as ADSB_VEHICLE"),
+    Field(
+        "video_latency_s",
+        float,
+        0.0,
+        lo=0.0,
+        hi=2.0,
+        doc="OpenCV capture-to-arrival delay",
+    ),
+    Field("max_pose_gap_s", float, 0.5, lo=0.02, hi=5.0, doc="largest telemetry gap bridged"),
+    Field("pose_wait_s", float, 0.3, lo=0.0, hi=5.0, doc="how long a frame waits for its pose"),
+    Field("heartbeat_wait_s", float, 15.0, lo=1.0, hi=600.0, doc="wait for the autopilot"),
+)
+HOME_FIELDS = (
+    Field("lat_deg", float, lo=-90.0, hi=90.0),
+    Field("lon_deg", float, lo=-180.0, hi=180.0),
+    Field("alt_m", float, lo=-500.0, hi=10000.0),
+)
+WORLD_FIELDS = (Field("capture_m", float, 10.0, lo=0.1, hi=1000.0),)
+
+
+def _pair(value: Any, key: str, positive: bool = False) -> np.ndarray:
+    try:
+        arr = np.asarray(value, float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"key '{key}': expected [north_m, east_m]") from None
+    if arr.shape != (2,) or not np.all(np.isfinite(arr)) or (positive and np.any(arr <= 0)):
+        raise ConfigError(
+            f"key '{key}': expected [north_m, east_m]"
+            + (" with both > 0" if positive else "")
+            + f", got {value!r}"
+        )
+    return arr
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    path: Path | None
+    raw: dict
+    home: Home | None
+    camera: CameraModel
+    roads: RoadNetwork
+    classifier: ColourClassifier
+    prior_centre_ne: np.ndarray
+    prior_size_ne: np.ndarray
+    tracker: dict
+    planner: dict
+    link: dict
+
+    @property
+    def bearing_sigma_rad(self) -> float:
+        return math.radians(self.tracker["bearing_sigma_deg"])
+
+
+def companion_config(raw: dict, path: Path | None = None) -> CompanionConfig:
+    """Validate the sections the companion uses (errors name the dotted key)."""
+    home = None
+    if "home" in raw:
+        h = read_table(raw["home"], HOME_FIELDS, "home")
+        home = Home(h["lat_deg"], h["lon_deg"], h["alt_m"])
+    camera = CameraModel.from_config(raw.get("camera"), "camera")
+    world = raw.get("world") or {}
+    if not isinstance(world, dict):
+        raise ConfigError(f"key 'world': expected a table, got {world!r}")
+    w = read_table({k: v for k, v in world.items() if k == "capture_m"}, WORLD_FIELDS, "world")
+    roads = roads_from_config(world.get("roads"), "world.roads", w["capture_m"])
+    render = raw.get("render") or {}
+    appearance = TargetAppearance.from_config(
+        render.get("target") if isinstance(render, dict) else None, "render.target"
+    )
+    classifier = ColourClassifier.from_config(raw.get("classifier"), "classifier", appearance)
+    prior = read_table(raw.get("prior"), PRIOR_FIELDS, "prior")
+    tracker = read_table(raw.get("tracker"), TRACKER_FIELDS, "tracker")
+    from companion.tracking.entropy import ESTIMATORS
+
+    if tracker["estimator"] != "default" and tracker["estimator"] not in ESTIMATORS:
+        raise ConfigError(
+            f"key 'tracker.estimator': must be one of 'default', "
+            f"{', '.join(repr(k) for k in ESTIMATORS)}, got {tracker['estimator']!r}"
+        )
+    planner = read_table(raw.get("planner"), PLANNER_FIELDS, "planner")
+    link = read_table(raw.get("companion"), COMPANION_FIELDS, "companion")
+    return CompanionConfig(
+        path,
+        raw,
+        home,
+        camera,
+        roads,
+        classifier,
+        _pair(prior["centre_ne_m"], "prior.centre_ne_m"),
+        _pair(prior["size_m"], "prior.size_m", positive=True),
+        tracker,
+        planner,
+        link,
+    )
+
+
+def load_companion_config(path: str | Path | None) -> CompanionConfig:
+    """Read and validate a scenario file (None: all defaults)."""
+    if path is None:
+        return companion_config({}, None)
+    raw = load_toml(path)
+    return in_file(path, lambda: companion_config(raw, Path(path)))

@@ -1,0 +1,599 @@
+"""`companion run`: the live application against the bundled sim or a real autopilot.
+
+Threads: the MAVLink link (receive + service), the video reader, the planner worker, and this
+main loop, which takes every frame through the shared ``FrameTracker`` with the pose at the
+frame's own time, schedules a plan every control period on the autopilot's clock, streams the
+roll setpoint when engaged, publishes the estimate and logs every step (flushed as it goes).
+Frames never wait for a plan: the planner works on a snapshot of the particle set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import queue
+import signal
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from camera.config import UserError
+from camera.geodesy import Home, ned_to_geodetic
+from camera.runlog import JsonlWriter, make_run_dir, versions, write_json
+from companion.app.config import CompanionConfig, load_companion_config
+from companion.app.tracker_loop import FrameResult, FrameTracker
+from companion.link.engagement import Engagement
+from companion.link.mavlink_link import AutopilotLink, load_signing_key
+from companion.planning.platform import CoordinatedTurn, PlatformState, bank_angle
+from companion.planning.proportional import ProportionalController
+from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
+from companion.tracking.camera_sensor import CameraSensor
+from companion.tracking.entropy import DEFAULT_ESTIMATOR
+from companion.tracking.filter import ParticleFilter
+from companion.tracking.motion import RandomWalk, RoadMotion
+from companion.video.sources import FrameSource, VideoFrame, open_source
+
+log = logging.getLogger(__name__)
+
+
+# ----------------------------------------------------------------------------- building blocks
+def build_motion(cfg: CompanionConfig):
+    """The tracker's target motion model from ``[tracker]`` (road model on the shared network)."""
+    t = cfg.tracker
+    kind = t["motion"]
+    if kind == "auto":
+        kind = "road" if len(cfg.roads) else "random_walk"
+    if kind == "road":
+        return RoadMotion(cfg.roads, t["v_nom_mps"], t["random_var_m2_per_s"])
+    return RandomWalk(var_per_s=t["random_var_m2_per_s"])
+
+
+def build_sensor(cfg: CompanionConfig) -> CameraSensor:
+    t = cfg.tracker
+    return CameraSensor(
+        cfg.camera,
+        t["p_miss"],
+        math.radians(t["bearing_sigma_deg"]),
+        t["false_alarm_prob"],
+        math.radians(t["attitude_sigma_deg"]),
+    )
+
+
+def build_filter(cfg: CompanionConfig, motion, rng: np.random.Generator) -> ParticleFilter:
+    """Uniform prior over the ``[prior]`` rectangle."""
+    half = 0.5 * cfg.prior_size_ne
+    n = cfg.tracker["particles"]
+    prior = rng.uniform(cfg.prior_centre_ne - half, cfg.prior_centre_ne + half, (n, 2))
+    return ParticleFilter.from_prior(motion, rng, prior)
+
+
+def estimator_name(cfg: CompanionConfig) -> str:
+    name = cfg.tracker["estimator"]
+    return DEFAULT_ESTIMATOR if name == "default" else name
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    time_s: float
+    state: PlatformState
+    positions: np.ndarray
+    log_weights: np.ndarray
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    time_s: float
+    sequence: np.ndarray
+    speed_mps: float
+    plan_ms: float
+    summary: dict[str, Any]
+    path_ne: list
+
+
+class PlannerWorker:
+    """Runs the controller off the frame path; newest request wins, older ones are skipped."""
+
+    def __init__(self, cfg: CompanionConfig, motion, sensor: CameraSensor, rng) -> None:
+        p = cfg.planner
+        self.dt = p["dt_s"]
+        self.platform = CoordinatedTurn(p["u_max_rad_s"])
+        self.kind = p["controller"]
+        self.rng = rng
+        if self.kind == "rhc":
+            rhc = RhcConfig(
+                n_u=p["n_u"],
+                n_c=p["n_c"],
+                horizon_steps=p["horizon_steps"],
+                dt_s=p["dt_s"],
+                n_samples=p["n_samples"],
+                mode=p["mode"],
+            )
+            self.planner = RecedingHorizonPlanner(self.platform, motion, sensor, rhc)
+        self.prop = ProportionalController(p["gain_per_s"], p["u_max_rad_s"])
+        self._in: queue.Queue[PlanRequest | None] = queue.Queue(maxsize=1)
+        self.results: queue.Queue[PlanResult] = queue.Queue()
+        self.failures = 0
+        self._thread = threading.Thread(target=self._run, name="planner", daemon=True)
+        self._thread.start()
+
+    def submit(self, req: PlanRequest) -> bool:
+        try:
+            self._in.put_nowait(req)
+            return True
+        except queue.Full:
+            return False  # still planning the previous period: skip this one
+
+    def _run(self) -> None:
+        while True:
+            req = self._in.get()
+            if req is None:
+                return
+            t0 = time.perf_counter()
+            try:
+                res = self._plan(req)
+            except Exception as exc:  # a planner fault must not stop tracking
+                self.failures += 1
+                log.warning("planner failed: %s", exc)
+                continue
+            self.results.put(
+                PlanResult(
+                    req.time_s,
+                    res[0],
+                    req.state.speed_mps,
+                    (time.perf_counter() - t0) * 1e3,
+                    res[1],
+                    res[2],
+                )
+            )
+
+    def _plan(self, req: PlanRequest) -> tuple[np.ndarray, dict, list]:
+        if self.kind == "rhc":
+            plan = self.planner.plan(req.state, req.positions, req.log_weights, self.rng)
+            path = np.stack(
+                [plan.rollout.north[plan.best], plan.rollout.east[plan.best]], axis=1
+            ).tolist()
+            return np.asarray(plan.sequence, float), plan.summary(), path
+        u = self.prop.control_from_particles(req.state, req.positions, req.log_weights)
+        return np.array([u]), {"sequence": [u]}, []
+
+    def close(self) -> None:
+        try:
+            self._in.put_nowait(None)
+        except queue.Full:
+            pass
+        self._thread.join(timeout=5.0)
+
+
+def percentile(values: list[float], q: float) -> float | None:
+    return float(np.percentile(values, q)) if values else None
+
+
+# --------------------------------------------------------------------------------- the loop
+class LiveRun:
+    """One `companion run`: owns the link, the source, the tracker, the planner and the logs."""
+
+    def __init__(self, args: argparse.Namespace, cfg: CompanionConfig) -> None:
+        self.args = args
+        self.cfg = cfg
+        self.out = make_run_dir(args.out)
+        self.stop = threading.Event()
+        self.counters: Counter = Counter()
+        self.seed = int(args.seed)
+        ss = np.random.SeedSequence(self.seed)
+        pf_ss, plan_ss, snap_ss = ss.spawn(3)
+        self.snap_rng = np.random.default_rng(snap_ss)
+        key = load_signing_key(args.signing_key) if args.signing_key else None
+        lk = cfg.link
+        self.link = AutopilotLink(
+            args.connect,
+            requested_autopilot=args.autopilot,
+            home=cfg.home,
+            telemetry_hz=lk["telemetry_hz"],
+            signing_key=key,
+            tlog_path=self.out / "companion.tlog",
+        )
+        self.link.poses.max_gap_s = lk["max_pose_gap_s"]
+        self.motion = build_motion(cfg)
+        self.sensor = build_sensor(cfg)
+        self.tracker = FrameTracker(
+            build_filter(cfg, self.motion, np.random.default_rng(pf_ss)),
+            self.sensor,
+            cfg.classifier,
+            cfg.camera,
+            estimator_name(cfg),
+        )
+        self.plan_rng = np.random.default_rng(plan_ss)
+        self.steps = JsonlWriter(self.out / "steps.jsonl")
+        self.source: FrameSource | None = None
+        self.planner: PlannerWorker | None = None
+        self.engagement: Engagement | None = None
+        self.plan: PlanResult | None = None
+        self.roll_cmd = 0.0
+        self.frame_to_update_ms: list[float] = []
+        self.plan_ms: list[float] = []
+        self.setpoint_times: list[float] = []
+        self.track: list[dict] = []
+        self.plans: list[dict] = []
+        self.video = None
+        self.home: Home | None = None
+
+    # -- set-up -------------------------------------------------------------------------
+    def start(self) -> None:
+        lk = self.cfg.link
+        self.link.open(wait_s=lk["heartbeat_wait_s"])
+        self.home = self.link.wait_home(timeout_s=10.0)
+        self.engagement = Engagement(self.link.profile, engage=self.args.engage)
+        self.source = open_source(
+            self.args.video, self.link.timesync.to_boot, lk["video_latency_s"]
+        ).start()
+        self.planner = PlannerWorker(self.cfg, self.motion, self.sensor, self.plan_rng)
+        if not self.args.no_overlay:
+            self._open_overlay()
+        log.info("tracking: %s -> %s (%s)", self.args.video, self.out, self.link.profile.name)
+
+    def _open_overlay(self) -> None:
+        import cv2
+
+        cam = self.cfg.camera
+        fps = float(self.cfg.raw.get("camera", {}).get("rate_hz", 10.0) or 10.0)
+        path = str(self.out / "overlay.mp4")
+        self.video = cv2.VideoWriter(
+            path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (cam.width, cam.height)
+        )
+        if not self.video.isOpened():
+            log.warning("%s: cannot open the overlay video writer", path)
+            self.video = None
+
+    # -- per frame ----------------------------------------------------------------------
+    def _process(self, frame: VideoFrame, received_s: float) -> None:
+        sample = self.link.poses.sample(frame.time_s)
+        if sample is None:
+            self.counters["frames_no_pose"] += 1
+            return
+        res = self.tracker.process(frame.time_s, frame.image, sample.pose)
+        if res is None:
+            return
+        latency = (time.monotonic() - received_s) * 1e3
+        self.frame_to_update_ms.append(latency)
+        rec = self._frame_record(frame, sample, res, latency)
+        self.steps.write(rec)
+        self.track.append(
+            {
+                "t": res.time_s,
+                "uav": sample.pose.position_ned[:2].tolist(),
+                "est": res.mean_ne.tolist(),
+                "h": res.entropy,
+                "det": res.used is not None,
+            }
+        )
+        if self.video is not None:
+            self._draw(frame, sample.pose, res)
+
+    def _frame_record(self, frame: VideoFrame, sample, res: FrameResult, latency: float) -> dict:
+        p = sample.pose
+        return {
+            "kind": "frame",
+            "time_s": res.time_s,
+            "seq": frame.seq,
+            "pose": {
+                "ned": p.position_ned.tolist(),
+                "roll": p.roll,
+                "pitch": p.pitch,
+                "yaw": p.yaw,
+            },
+            "detections": [
+                {
+                    "px": d.centroid_px.tolist(),
+                    "area_px": d.area_px,
+                    "score": d.score,
+                    "bearing": np.asarray(d.bearing).tolist(),
+                }
+                for d in res.detections
+            ],
+            "used": res.used,
+            "estimate": {"mean_ne": res.mean_ne.tolist(), "cov_ne": res.cov_ne.tolist()},
+            "entropy": res.entropy,
+            "roll_cmd": self.roll_cmd,
+            "engagement": self.engagement.state if self.engagement else None,
+            "update_ms": res.update_ms,
+            "frame_to_update_ms": latency,
+        }
+
+    def _draw(self, frame: VideoFrame, pose, res: FrameResult) -> None:
+        import cv2
+
+        img = frame.image.copy()
+        ps = self.tracker.pf.particles
+        idx = np.linspace(0, ps.n - 1, min(ps.n, 400)).astype(int)
+        px, vis = self.cfg.camera.project(pose, ps.positions[idx])
+        for u, v in px[vis].astype(int):
+            cv2.circle(img, (int(u), int(v)), 1, (255, 255, 0), -1)
+        for i, d in enumerate(res.detections):
+            colour = (0, 255, 0) if i == res.used else (0, 165, 255)
+            c = tuple(int(x) for x in d.centroid_px)
+            cv2.circle(img, c, 12, colour, 2)
+        text = f"t={res.time_s:7.1f}s H={res.entropy:5.2f} {self.engagement.state}"
+        cv2.putText(img, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1)
+        self.video.write(img)
+
+    # -- per control period -------------------------------------------------------------
+    def _platform_state(self, t: float) -> PlatformState | None:
+        s = self.link.poses.sample(t)
+        if s is None:
+            return None
+        vn, ve = float(s.velocity_ned[0]), float(s.velocity_ned[1])
+        speed = math.hypot(vn, ve)
+        course = math.atan2(ve, vn) if speed > 3.0 else s.pose.yaw
+        return PlatformState(
+            float(s.pose.position_ned[0]),
+            float(s.pose.position_ned[1]),
+            course,
+            max(speed, 5.0),
+            s.pose.altitude_m,
+        )
+
+    def _request_plan(self, t: float) -> None:
+        state = self._platform_state(t)
+        if state is None:
+            self.counters["plans_no_pose"] += 1
+            return
+        snap = self.tracker.snapshot(self.cfg.tracker["plan_particles"], self.snap_rng)
+        if not self.planner.submit(PlanRequest(t, state, snap.positions, snap.log_weights)):
+            self.counters["plans_skipped_busy"] += 1
+
+    def _collect_plans(self) -> None:
+        while True:
+            try:
+                res = self.planner.results.get_nowait()
+            except queue.Empty:
+                return
+            self.plan = res
+            self.plan_ms.append(res.plan_ms)
+            rec = {
+                "kind": "plan",
+                "time_s": res.time_s,
+                "sequence": res.sequence.tolist(),
+                "plan_ms": res.plan_ms,
+                "planned_path_ne": res.path_ne,
+                **{k: v for k, v in res.summary.items() if k != "sequence"},
+            }
+            self.steps.write(rec)
+            self.plans.append(rec)
+
+    def _roll_command(self, t: float) -> float:
+        if self.plan is None:
+            return 0.0
+        k = int(max(0.0, t - self.plan.time_s) // self.cfg.planner["dt_s"])
+        u = float(self.plan.sequence[min(k, len(self.plan.sequence) - 1)])
+        limit = math.radians(self.cfg.planner["max_roll_deg"])
+        roll = float(bank_angle(self.plan.speed_mps, u))
+        return float(np.clip(roll, -limit, limit))
+
+    def _engage_step(self, t_ap: float | None) -> None:
+        now = time.monotonic()
+        alive = self.link.alive(now)
+        decision = self.engagement.update(now, alive, self.link.status.custom_mode)
+        if decision.mode_request is not None:
+            self.link.set_mode(*decision.mode_request)
+            self.counters["mode_requests"] += 1
+        if decision.send_setpoint and t_ap is not None:
+            self.roll_cmd = self._roll_command(t_ap)
+            if self.link.send_roll_setpoint(self.roll_cmd):
+                self.setpoint_times.append(t_ap)
+
+    def _publish(self, t_ap: float) -> None:
+        mean, cov = self.tracker.pf.estimate()
+        lat, lon, alt = ned_to_geodetic(np.array([mean[0], mean[1], 0.0]), self.home)
+        h_acc = float(math.sqrt(max(np.trace(cov), 0.0)))
+        h = self.track[-1]["h"] if self.track else float("nan")
+        pdet = float(np.mean(self.plan.summary.get("p_detect", [0.0]))) if self.plan else 0.0
+        self.link.publish_estimate(
+            float(lat), float(lon), float(alt), h_acc, (0.0, 0.0), h, pdet, self.cfg.link["adsb"]
+        )
+
+    # -- main loop ------------------------------------------------------------------------
+    def run(self) -> dict:
+        lk = self.cfg.link
+        dt = self.cfg.planner["dt_s"]
+        sp_period = 1.0 / lk["setpoint_hz"]
+        pub_period = 1.0 / lk["publish_hz"]
+        pending: list[tuple[VideoFrame, float]] = []
+        t_start = None
+        next_plan = next_sp = next_pub = -math.inf
+        last_engage_wall = 0.0
+        wall0 = time.monotonic()
+        while not self.stop.is_set():
+            frame = self.source.read(timeout=0.01)
+            if frame is not None:
+                pending.append((frame, time.monotonic()))
+            latest = self.link.poses.latest_time()
+            keep = []
+            for fr, recv in pending:
+                if latest is not None and latest >= fr.time_s:
+                    self._process(fr, recv)
+                elif time.monotonic() - recv > lk["pose_wait_s"]:
+                    self.counters["frames_no_pose"] += 1
+                else:
+                    keep.append((fr, recv))
+            pending = keep
+            self._collect_plans()
+            if latest is not None:
+                if t_start is None:
+                    t_start = latest
+                    next_plan = next_sp = next_pub = latest
+                if latest >= next_plan:
+                    self._request_plan(latest)
+                    next_plan = max(next_plan + dt, latest)
+                if latest >= next_pub:
+                    self._publish(latest)
+                    next_pub = max(next_pub + pub_period, latest)
+                if self.args.duration and latest - t_start >= self.args.duration:
+                    break
+            wall = time.monotonic()
+            due = latest is not None and latest >= next_sp
+            if due or wall - last_engage_wall >= 0.2:
+                self._engage_step(latest if self.link.alive(wall) else None)
+                last_engage_wall = wall
+                if due:
+                    next_sp = max(next_sp + sp_period, latest)
+        return self._finish(t_start, wall0)
+
+    def _finish(self, t_start: float | None, wall0: float) -> dict:
+        mode = None
+        if self.engagement is not None:
+            mode = self.engagement.on_exit(
+                time.monotonic(), self.link.alive(), self.link.status.custom_mode
+            )
+            if mode is not None:
+                self.link.set_mode(*mode)
+                time.sleep(0.2)
+        latest = self.link.poses.latest_time()
+        summary = self.summary(t_start, latest, time.monotonic() - wall0, mode is not None)
+        write_json(self.out / "summary.json", summary)
+        return summary
+
+    def summary(self, t_start, latest, wall_s: float, handed_back: bool) -> dict:
+        span = (latest - t_start) if (latest is not None and t_start is not None) else 0.0
+        src = self.source.counters if self.source else Counter()
+        return {
+            "command": "companion run",
+            "seed": self.seed,
+            "config": str(self.cfg.path) if self.cfg.path else None,
+            "config_tables": {
+                k: self.cfg.raw.get(k) for k in ("prior", "tracker", "planner", "companion")
+            },
+            "versions": versions(),
+            "connect": self.args.connect,
+            "video": self.args.video,
+            "autopilot_profile": self.link.profile.name if self.link.profile else None,
+            "engage": bool(self.args.engage),
+            "engagement_history": self.engagement.history if self.engagement else [],
+            "handed_back": handed_back,
+            "autopilot_time_s": span,
+            "wall_s": wall_s,
+            "frames_received": src["received"],
+            "frames_processed": self.tracker.counters["frames"],
+            "frames_dropped": src["dropped"] + src["lost"] + self.counters["frames_no_pose"],
+            "frames_corrupt": src["corrupt"],
+            "frames_no_pose": self.counters["frames_no_pose"],
+            "detections": self.tracker.counters["detections"],
+            "reseeds": self.tracker.counters["reseeds"],
+            "filter_recoveries": dict(self.tracker.pf.recoveries),
+            "time_to_first_detection_s": (
+                self.tracker.first_detection_s - t_start
+                if self.tracker.first_detection_s is not None and t_start is not None
+                else None
+            ),
+            "mean_entropy": (
+                float(np.nanmean([s["h"] for s in self.track])) if self.track else None
+            ),
+            "setpoints_sent": len(self.setpoint_times),
+            "setpoint_rate_hz": self._setpoint_rate(),
+            "plans": len(self.plan_ms),
+            "plan_ms_p50": percentile(self.plan_ms, 50),
+            "plan_ms_p95": percentile(self.plan_ms, 95),
+            "frame_to_update_ms_p50": percentile(self.frame_to_update_ms, 50),
+            "frame_to_update_ms_p95": percentile(self.frame_to_update_ms, 95),
+            "link_counters": dict(self.link.status.counters),
+            "video_counters": dict(src),
+            "counters": dict(self.counters),
+            "planner_failures": self.planner.failures if self.planner else 0,
+        }
+
+    def _setpoint_rate(self) -> float | None:
+        """Setpoints per second of autopilot time while commanding."""
+        t = self.setpoint_times
+        if len(t) < 2:
+            return None
+        gaps = np.diff(t)
+        active = gaps[gaps < 1.0]  # gaps longer than 1 s are periods of not commanding
+        return float(len(active) / active.sum()) if active.sum() > 0 else None
+
+    def close(self) -> None:
+        for part in (self.planner, self.source):
+            if part is not None:
+                part.close()
+        if self.video is not None:
+            self.video.release()
+        self.steps.close()
+        self.link.close()
+
+    def plots(self) -> None:
+        from companion.app.live_plots import plot_live_run
+
+        try:
+            plot_live_run(self.out, self.cfg, self.track, self.plans, self.tracker.pf.particles)
+        except ImportError:
+            log.warning("matplotlib not installed: no plots (pip install infotrack[plot])")
+
+
+def run_command(args: argparse.Namespace) -> int:
+    cfg = load_companion_config(args.config)
+    run = LiveRun(args, cfg)
+
+    def on_signal(signum, _frame) -> None:
+        if signum == signal.SIGUSR1 and run.engagement is not None:
+            run.engagement.request_engage()
+            log.info("SIGUSR1: engage requested")
+        else:
+            run.stop.set()
+
+    previous = {
+        s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1)
+    }
+    try:
+        run.start()
+        summary = run.run()
+    finally:
+        run.close()
+        for s, h in previous.items():
+            signal.signal(s, h)
+    run.plots()
+    print(
+        f"companion run: {summary['frames_processed']} frames, {summary['detections']} detections, "
+        f"{summary['setpoints_sent']} setpoints -> {run.out}"
+    )
+    return 0
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "run",
+        help="track live: MAVLink autopilot + video source",
+        description="Live tracking against the bundled sim or a real ArduPlane/PX4 autopilot.",
+    )
+    p.add_argument(
+        "--connect", required=True, help="pymavlink connection string, e.g. udpin:127.0.0.1:14550"
+    )
+    p.add_argument(
+        "--video", required=True, help="sim://HOST:PORT, device index, /dev/videoN, URL or file"
+    )
+    p.add_argument(
+        "--config", help="scenario TOML (camera, roads, [prior], [tracker], [planner], [companion])"
+    )
+    p.add_argument("--autopilot", choices=("auto", "ardupilot", "px4"), default="auto")
+    p.add_argument("--engage", action="store_true", help="command the aircraft (default: advisory)")
+    p.add_argument("--out", default=None, help="run directory (default out/run-<time>)")
+    p.add_argument("--signing-key", help="MAVLink 2 signing key file (32 bytes or a passphrase)")
+    p.add_argument(
+        "--duration", type=float, default=0.0, help="stop after S seconds of autopilot time"
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the filter and planner")
+    p.add_argument("--no-overlay", action="store_true", help="do not write overlay.mp4")
+
+    def func(args: argparse.Namespace) -> int:
+        if args.out is None:
+            args.out = f"out/run-{time.strftime('%Y%m%d-%H%M%S')}"
+        if args.duration < 0:
+            raise UserError(f"--duration {args.duration}: must be >= 0")
+        if args.config is not None and not Path(args.config).is_file():
+            raise UserError(f"--config {args.config}: file not found")
+        return run_command(args)
+
+    p.set_defaults(func=func)
