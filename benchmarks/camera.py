@@ -3,9 +3,11 @@
 Usage: ``python benchmarks/camera.py --json PATH [--frames 600] [--seed 0]``.
 
 Keys written (640 x 480, 24 deg hfov, default renderer with distractors on):
-- ``render_fps``: frames per second of ``SceneRenderer.render`` (target drawn, noise, exposure
-  jitter and blur on) along a 22 deg-bank circle at 150 m flown at 25 m/s and 10 frames/s, tiles
-  generated on demand as they come into view (included in the time).
+- ``render_fps``: frames per second of ``SceneRenderer.render`` with the default settings (what a
+  scenario's ``[render]`` gives: distractors, noise 2, no blur), target drawn, along a 22 deg-bank
+  circle at 150 m flown at 25 m/s and 10 frames/s, tiles generated on demand as they come into
+  view (included in the time); ``render_fps_effects`` the same with noise 3, blur 0.6 px and
+  exposure jitter 0.15 (the detection frames' settings).
 - ``classify_fps``: ``ColourClassifier.detect`` on the random detection frames below.
 - ``project_us_5000``: ``predicted_bearing`` of 5000 ground points (best of 5 x 200 calls);
   ``in_footprint_us_5000`` likewise.
@@ -83,6 +85,23 @@ def best_us(fn, number: int = 200, repeat: int = 5) -> float:
     return best * 1e6
 
 
+def render_circle(renderer: SceneRenderer, rng: np.random.Generator, n: int = 600) -> tuple:
+    """(frames per second, tiles generated) rendering a 22 deg-bank circle at 150 m, 25 m/s,
+    10 frames/s, with the target 45 m off the track (tile generation included)."""
+    speed, phi = 25.0, math.radians(22.0)
+    radius = speed**2 / (9.81 * math.tan(phi))
+    tiles0 = renderer.scene.tiles_generated
+    t0 = time.perf_counter()
+    for k in range(n):
+        psi = speed * 0.1 * k / radius
+        pos = np.array([0.0, radius]) + radius * np.array([math.sin(psi), -math.cos(psi)])
+        p = Pose(np.array([pos[0], pos[1], -150.0]), phi, 0.03, psi)
+        target = pos + 45.0 * np.array([math.sin(psi - 1.2), math.cos(psi - 1.2)])
+        renderer.render(p, target, psi, rng)
+    fps = n / (time.perf_counter() - t0)
+    return round(fps, 1), renderer.scene.tiles_generated - tiles0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", required=True, type=Path, help="write the results here")
@@ -112,20 +131,11 @@ def main(argv: list[str] | None = None) -> int:
     out["in_footprint_us_5000"] = round(best_us(lambda: camera.in_footprint(pose, pts)), 1)
     out["footprint_error_m"] = footprint_error(camera)
 
-    # render speed along a banked circle (25 m/s, 10 frames/s)
-    speed, phi, n_render = 25.0, math.radians(22.0), 600
-    radius = speed**2 / (9.81 * math.tan(phi))
-    t0 = time.perf_counter()
-    for k in range(n_render):
-        psi = speed * 0.1 * k / radius
-        centre = np.array([0.0, radius])
-        pos = centre + radius * np.array([math.sin(psi), -math.cos(psi)])
-        p = Pose(np.array([pos[0], pos[1], -150.0]), phi, 0.03, psi)
-        target = pos + 45.0 * np.array([math.sin(psi - 1.2), math.cos(psi - 1.2)])
-        renderer.render(p, target, psi, rng)
-    out["render_fps"] = round(n_render / (time.perf_counter() - t0), 1)
-    out["render_tiles_generated"] = renderer.scene.tiles_generated
-
+    # render speed along a banked circle (25 m/s, 10 frames/s): the default renderer (what a
+    # scenario's [render] gives: noise 2, no blur) and the effects renderer used for detection
+    default = SceneRenderer(camera, GroundScene(roads, seed=args.seed))
+    for key, r in (("render_fps", default), ("render_fps_effects", renderer)):
+        out[key], out[key.replace("fps", "tiles_generated")] = render_circle(r, rng)
     # detection quality on random frames
     tally = Tally()
     frames = []

@@ -343,7 +343,8 @@ class GroundScene:
         gi, gj = np.meshgrid(np.arange(nn) + n0, np.arange(ne) + e0, indexing="ij")
         v = (_hash_uniform(self.seed, salt, gi, gj) - 0.5).astype(np.float32)
         rows = v[kn] + (v[kn + 1] - v[kn]) * fn[:, None]
-        return rows[:, ke] + (rows[:, ke + 1] - rows[:, ke]) * fe[None, :]
+        out = rows[:, ke] + (rows[:, ke + 1] - rows[:, ke]) * fe[None, :]
+        return np.ascontiguousarray(out)
 
     def _detail(self, level: int) -> np.ndarray:
         """Fine brightness detail (tile_px, tile_px) float32, periodic over one tile so every
