@@ -154,3 +154,40 @@ def test_bad_image_is_an_error() -> None:
 def test_classifier_config_errors_name_the_key(table, match) -> None:
     with pytest.raises(ConfigError, match=match):
         ColourClassifier.from_config(table)
+
+
+def reference_detect(clf: ColourClassifier, image: np.ndarray, camera, altitude_m=None):
+    """Straightforward full-frame labelling (the fast path labels only the mask's bounding box)."""
+    m, _ = clf.mask(image)
+    n, _, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
+    lo, hi = clf.area_limits(camera, altitude_m)
+    h, w = m.shape
+    out = []
+    for k in range(1, n):
+        x, y, bw, bh, area = stats[k]
+        if not lo <= area <= hi:
+            continue
+        if x == 0 or y == 0 or x + bw == w or y + bh == h:
+            continue
+        out.append((cents[k], area))
+    return out
+
+
+def test_fast_detect_agrees_with_full_frame_reference() -> None:
+    camera = CameraModel()
+    renderer = SceneRenderer(camera, GroundScene(demo_roads(), seed=21), noise_sigma=3.0)
+    clf = ColourClassifier()
+    rng = np.random.default_rng(5)
+    seen = 0
+    for _ in range(25):
+        case = random_case(rng, camera)
+        img = renderer.render(case.pose, case.target_ne, case.heading, rng)
+        for alt in (case.pose.altitude_m, None):
+            fast = clf.detect(img, camera, alt)
+            ref = reference_detect(clf, img, camera, alt)
+            assert len(fast) == len(ref)
+            for d, (c, a) in zip(fast, ref, strict=True):
+                np.testing.assert_allclose(d.centroid_px, c, atol=1e-9)
+                assert d.area_px == a
+            seen += len(fast)
+    assert seen >= 10

@@ -167,3 +167,19 @@ def test_render_from_config() -> None:
         {"seed": 9, "noise_sigma": 0.0, "target": {"length_m": 6.0, "colour_bgr": [255, 0, 0]}},
     )
     assert r.scene.seed == 9 and r.target.length_m == 6.0 and r.target.colour_bgr == (255, 0, 0)
+
+
+def test_tile_noise_matches_the_interpolation_matrix_reference() -> None:
+    """The gather-based value noise equals the plain smoothstep matrix product A_n V A_e^T."""
+    from camera.render import _hash_uniform, _interp_matrix
+
+    scene = GroundScene(RoadNetwork([]), seed=8)
+    north, east = scene.texel_centres(0, -3, 5)
+    for salt, spacing in ((1, 70.0), (3, 7.0), (4, 0.9)):
+        an, kn = _interp_matrix(north, spacing)
+        ae, ke = _interp_matrix(east, spacing)
+        gi, gj = np.meshgrid(
+            np.arange(an.shape[1]) + kn, np.arange(ae.shape[1]) + ke, indexing="ij"
+        )
+        ref = an @ (_hash_uniform(8, salt, gi, gj) - 0.5) @ ae.T
+        np.testing.assert_allclose(scene._noise(north, east, salt, spacing), ref, atol=1e-5)
