@@ -4,8 +4,8 @@ Every key is declared as a ``camera.config.Field`` row and documented in ``confi
 unknown keys, missing required keys, wrong types and out-of-range values raise ``ConfigError``
 with one line naming the file and the dotted key. Sections the companion owns (``prior``,
 ``tracker``, ``planner``, ``companion``) are passed through untouched in ``raw`` for it to
-validate; ``[camera]`` is read by ``camera.geometry.CameraModel`` and ``[render]`` by
-``camera.render``.
+validate; ``[camera]`` is read by ``camera.geometry.CameraModel``, ``[render]`` by
+``camera.render`` and ``[classifier]`` by ``camera.classify`` (validated here with their fields).
 """
 
 from __future__ import annotations
@@ -215,6 +215,7 @@ def scenario_from_dict(raw: dict[str, Any], path: Path | None = None) -> Scenari
         "wind",
         "camera",
         "render",
+        "classifier",
         "sensor",
         "world",
         *COMPANION_SECTIONS,
@@ -314,6 +315,7 @@ def scenario_from_dict(raw: dict[str, Any], path: Path | None = None) -> Scenari
         script,
     )
     _check_render(raw.get("render"))
+    _check_classifier(raw.get("classifier"))
     return Scenario(
         path=path,
         raw=raw,
@@ -342,6 +344,15 @@ def _check_render(table: Any) -> None:
         return
     cfg = read_table(table, render.RENDER_FIELDS, "render", allow_extra=("target",))
     render.TargetAppearance.from_config(cfg.get("target"), "render.target")
+
+
+def _check_classifier(table: Any) -> None:
+    """Validate ``[classifier]`` with camera.classify's fields (when that module is present)."""
+    try:
+        from camera.classify import CLASSIFIER_FIELDS
+    except ImportError:
+        return
+    read_table(table, CLASSIFIER_FIELDS, "classifier")
 
 
 def resolve_scenario_path(path: str | Path) -> Path:

@@ -74,6 +74,7 @@ def variant(tmp_path: Path, old: str, new: str) -> Path:
         ("duration_s = 120.0", "duration_s = 120.0\nextra = 1", "unknown key 'extra'"),
         ('direction = "both"', 'direction = "sideways"', "key 'world.roads[0].direction'"),
         ("[render]\nseed = 2", "[render]\nseed = -2", "key 'render.seed'"),
+        ("[render]\nseed = 2", "[classifier]\nbogus = 1\n[render]\nseed = 2", "'classifier.bogus'"),
     ],
 )
 def test_scenario_errors_name_file_and_key(tmp_path, old, new, fragment):

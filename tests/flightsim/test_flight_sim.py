@@ -133,3 +133,21 @@ def test_rendered_camera_gives_images(scenario):
     assert img.shape == (480, 640, 3) and img.dtype == np.uint8
     assert r.frames[0].detections is None
     assert img.std() > 1.0  # textured ground, not a blank frame
+
+
+def test_turbulence_is_reproducible_from_the_seed(scenario):
+    from flightsim.scenario import scenario_from_dict
+
+    raw = dict(scenario.raw)
+    raw["wind"] = {"east_mps": 3.0, "turbulence": "light"}
+    sc = scenario_from_dict(raw)
+    runs = []
+    for seed in (5, 5, 6):
+        sim = Simulation(sc, "jsbsim", "none")
+        sim.reset(seed)
+        for _ in range(10):
+            r = sim.step(None)
+        runs.append(r.state.position_ned.copy())
+    assert np.array_equal(runs[0], runs[1])
+    assert not np.array_equal(runs[0], runs[2])
+    assert abs(r.state.altitude_m - 150.0) < 10.0
