@@ -9,13 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from flightsim.frame_server import (
-    HEADER,
-    FrameServer,
-    encode_frame,
-    read_frame,
-    unpack_header,
-)
+from camera.frame_wire import HEADER, encode_frame, read_frame, unpack_header
+from flightsim.frame_server import FrameServer
 
 
 def _image(seed: int, h: int = 48, w: int = 64) -> np.ndarray:
