@@ -418,42 +418,72 @@ class CameraModel:
             ground = C[:2] + rel
         return Footprint(ground, clipped)
 
+    def _ground_xyz(self, pose: Pose, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Camera coordinates (x, y, z), each (N,), of ground points (N, 2), without temporaries."""
+        R, C = self.world_to_camera(pose)
+        t = -R @ C
+        n, e = p[:, 0], p[:, 1]
+        return (
+            R[0, 0] * n + R[0, 1] * e + t[0],
+            R[1, 0] * n + R[1, 1] * e + t[1],
+            R[2, 0] * n + R[2, 1] * e + t[2],
+        )
+
+    def _inside_linear(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """In front and inside the image, as linear inequalities (pinhole without distortion):
+        -0.5 <= fx x/z + cx <= W - 0.5 and likewise for v."""
+        fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
+        u = fx * x
+        v = fy * y
+        return (
+            (z > 1e-9)
+            & (u >= -(cx + 0.5) * z)
+            & (u <= (self.width - 0.5 - cx) * z)
+            & (v >= -(cy + 0.5) * z)
+            & (v <= (self.height - 0.5 - cy) * z)
+        )
+
+    def _in_range(self, pose: Pose, p: np.ndarray) -> np.ndarray:
+        dn = p[:, 0] - pose.position_ned[0]
+        de = p[:, 1] - pose.position_ned[1]
+        return dn * dn + de * de <= self.footprint_max_range_m**2
+
     def in_footprint(self, pose: Pose, points: np.ndarray) -> np.ndarray:
         """(N,) bool: ground points (N, 2) inside the footprint (in image, within range)."""
         p = np.asarray(points, float).reshape(-1, 2)
         if pose.altitude_m <= 0.0:
             return np.zeros(len(p), bool)
         if self.dist.size == 0 and self.K[0, 1] == 0.0:
-            # fast path: the image bounds as linear inequalities on camera coordinates
-            pc = self._camera_points(pose, p)
-            x, y, z = pc[:, 0], pc[:, 1], pc[:, 2]
-            fx, fy, cx, cy = self.K[0, 0], self.K[1, 1], self.K[0, 2], self.K[1, 2]
-            u = fx * x + cx * z
-            v = fy * y + cy * z
-            visible = (
-                (z > 1e-9)
-                & (u >= -0.5 * z)
-                & (u <= (self.width - 0.5) * z)
-                & (v >= -0.5 * z)
-                & (v <= (self.height - 0.5) * z)
-            )
+            visible = self._inside_linear(*self._ground_xyz(pose, p))  # fast path
         else:
-            _, visible = self.project(pose, p)
-        rel = p - pose.position_ned[:2]
-        return visible & (np.sum(rel * rel, axis=1) <= self.footprint_max_range_m**2)
+            _, visible = self.project(pose, p)  # reference path
+        return visible & self._in_range(pose, p)
 
     # ---- bearings (eq. 18) --------------------------------------------------------------------
-    def bearing_of_pixel(self, pixels: np.ndarray) -> np.ndarray:
-        """Two angles (N, 2) in radians: (atan2(x_c, z_c), atan2(y_c, z_c)) of the undistorted
-        ray through each pixel (N, 2)."""
-        return np.arctan(self.undistort_normalized(pixels))
-
     def predicted_bearing(self, pose: Pose, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bearing angles (N, 2) of world points (N, 2)/(N, 3) in the camera frame and an
         ``in_front`` mask (N,) (z_c > 0); angles of points behind the camera are still defined."""
-        pc = self._camera_points(pose, points)
-        ang = np.arctan2(pc[:, :2], pc[:, 2:3])
-        return ang, pc[:, 2] > 0.0
+        p = np.asarray(points, float)
+        if p.ndim == 2 and p.shape[1] == 2:
+            x, y, z = self._ground_xyz(pose, p)
+        else:
+            pc = self._camera_points(pose, p)
+            x, y, z = pc[:, 0], pc[:, 1], pc[:, 2]
+        return np.column_stack([np.arctan2(x, z), np.arctan2(y, z)]), z > 0.0
+
+    def bearing_in_footprint(self, pose: Pose, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``predicted_bearing`` angles (N, 2) and ``in_footprint`` mask (N,) of ground points
+        (N, 2) from one transform: the particle update of eq. (18) needs both."""
+        p = np.asarray(points, float).reshape(-1, 2)
+        x, y, z = self._ground_xyz(pose, p)
+        angles = np.column_stack([np.arctan2(x, z), np.arctan2(y, z)])
+        if pose.altitude_m <= 0.0:
+            return angles, np.zeros(len(p), bool)
+        if self.dist.size == 0 and self.K[0, 1] == 0.0:
+            inside = self._inside_linear(x, y, z) & self._in_range(pose, p)
+        else:
+            inside = self.in_footprint(pose, p)
+        return angles, inside
 
 
 __all__ = ["CAMERA_FIELDS", "CameraModel", "Footprint", "Pose", "euler_zyx"]

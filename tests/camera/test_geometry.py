@@ -256,3 +256,20 @@ def test_full_intrinsics_and_distortion_from_config() -> None:
 def test_config_errors_name_the_key(table, match) -> None:
     with pytest.raises(ConfigError, match=match):
         CameraModel.from_config(table)
+
+
+@pytest.mark.parametrize("dist", [None, [-0.1, 0.02, 0.0, 0.0, 0.0]])
+@pytest.mark.parametrize("h", [120.0, -3.0])
+def test_bearing_in_footprint_agrees_with_separate_calls(dist, h) -> None:
+    cam = CameraModel(dist=dist, footprint_max_range_m=70.0)
+    pose = level(h=h, roll=0.35, pitch=-0.05, yaw=2.2)
+    rng = np.random.default_rng(RNG_SEED)
+    pts = pose.position_ned[:2] + rng.uniform(-150, 150, size=(3000, 2))
+    angles, inside = cam.bearing_in_footprint(pose, pts)
+    ref_angles, _ = cam.predicted_bearing(pose, pts)
+    np.testing.assert_array_equal(inside, cam.in_footprint(pose, pts))
+    np.testing.assert_allclose(angles, ref_angles, atol=1e-14)
+    # the (N, 2) ground fast path agrees with the general (N, 3) path
+    pts3 = np.column_stack([pts, np.zeros(len(pts))])
+    np.testing.assert_allclose(cam.predicted_bearing(pose, pts3)[0], ref_angles, atol=1e-12)
+    assert inside.any() == (h > 0)
