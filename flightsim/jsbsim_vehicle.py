@@ -99,6 +99,17 @@ class JSBSimVehicle:
             raise ConfigError(f"aircraft {aircraft!r}: JSBSim property missing: {missing[0]}")
         self._steps = 0
         self._t_target = 0.0
+        self._cmd_nodes = [
+            self._n[k]
+            for k in (
+                "fcs/aileron-cmd-norm",
+                "fcs/elevator-cmd-norm",
+                "fcs/rudder-cmd-norm",
+                "fcs/throttle-pos-norm",
+            )
+        ]
+        taus = (SERVO_TAU_S, SERVO_TAU_S, SERVO_TAU_S, MOTOR_TAU_S)
+        self._decay = tuple(math.exp(-self.dt / tau) for tau in taus)
         self._wind_fps = (0.0, 0.0, 0.0)
         self._act = np.zeros(4)  # lagged aileron, elevator, rudder, throttle
         self._trim = Controls()
@@ -162,25 +173,26 @@ class JSBSimVehicle:
         return self._trim
 
     def advance(self, controls: Controls, dt: float) -> VehicleState:
-        cmd = np.array(
-            [
-                np.clip(controls.aileron, -1.0, 1.0),
-                np.clip(controls.elevator, -1.0, 1.0),
-                np.clip(controls.rudder, -1.0, 1.0),
-                np.clip(controls.throttle, 0.0, 1.0),
-            ]
+        cmd = (
+            min(max(float(controls.aileron), -1.0), 1.0),
+            min(max(float(controls.elevator), -1.0), 1.0),
+            min(max(float(controls.rudder), -1.0), 1.0),
+            min(max(float(controls.throttle), 0.0), 1.0),
         )
         # 120 Hz physics under a 50 Hz autopilot: 2 or 3 JSBSim steps per call, so that the
         # physics time never lags the requested time by more than one JSBSim step
         self._t_target += float(dt)
         n = max(0, math.floor((self._t_target - self._steps * self.dt) / self.dt + 1e-6))
-        tau = np.array([SERVO_TAU_S, SERVO_TAU_S, SERVO_TAU_S, MOTOR_TAU_S])
-        decay = np.exp(-self.dt / tau)
+        act = [float(a) for a in self._act]
+        decay = self._decay
+        nodes = self._cmd_nodes
         run = self.fdm.run
         for _ in range(n):
-            self._act = cmd + (self._act - cmd) * decay
-            self._write(self._act)
+            for i in range(4):  # first-order servo / motor lag, exact for a held command
+                act[i] = cmd[i] + (act[i] - cmd[i]) * decay[i]
+                nodes[i].set_double_value(act[i])
             run()
+        self._act = np.array(act)
         self._steps += n
         return self.state()
 

@@ -196,12 +196,14 @@ class KinematicVehicle:
         a = float(np.clip(controls.aileron, -1.0, 1.0))
         self._throttle = float(np.clip(controls.throttle, 0.0, 1.0))
         decay = math.exp(-h / pr.roll_tau_s)
+        n_pos, e_pos = float(self._ne[0]), float(self._ne[1])
+        wn, we = float(self._wind[0]), float(self._wind[1])
         for _ in range(n):
             p_ss = pr.roll_rate_max_rps * a
             p_new = p_ss + (self._p - p_ss) * decay
             # exact integral of the first-order roll rate over the substep
             self._phi += p_ss * h + (self._p - p_ss) * pr.roll_tau_s * (1.0 - decay)
-            self._phi = float(np.clip(self._phi, -1.4, 1.4))
+            self._phi = min(max(self._phi, -1.4), 1.4)
             self._p = p_new
             u = G_MPS2 * math.tan(self._phi) / self._v
             # eq. (17): circular arc at constant airspeed, then drift with the wind
@@ -212,14 +214,11 @@ class KinematicVehicle:
                 along = self._v / u * math.sin(ang)
                 cross = self._v / u * (1.0 - math.cos(ang))
             c, s = math.cos(self._psi), math.sin(self._psi)
-            self._ne = self._ne + np.array(
-                [
-                    along * c - cross * s + self._wind[0] * h,
-                    along * s + cross * c + self._wind[1] * h,
-                ]
-            )
+            n_pos += along * c - cross * s + wn * h
+            e_pos += along * s + cross * c + we * h
             self._psi = (self._psi + ang + math.pi) % (2.0 * math.pi) - math.pi
             self._t += h
+        self._ne = np.array([n_pos, e_pos])
         return self.state()
 
     def state(self) -> VehicleState:
