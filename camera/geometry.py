@@ -460,6 +460,11 @@ class CameraModel:
         return visible & self._in_range(pose, p)
 
     # ---- bearings (eq. 18) --------------------------------------------------------------------
+    def bearing_of_pixel(self, pixels: np.ndarray) -> np.ndarray:
+        """Two angles (N, 2) in radians: (atan2(x_c, z_c), atan2(y_c, z_c)) of the undistorted
+        ray through each pixel (N, 2)."""
+        return np.arctan(self.undistort_normalized(pixels))
+
     def predicted_bearing(self, pose: Pose, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Bearing angles (N, 2) of world points (N, 2)/(N, 3) in the camera frame and an
         ``in_front`` mask (N,) (z_c > 0); angles of points behind the camera are still defined."""
