@@ -151,3 +151,10 @@ def test_turbulence_is_reproducible_from_the_seed(scenario):
     assert np.array_equal(runs[0], runs[1])
     assert not np.array_equal(runs[0], runs[2])
     assert abs(r.state.altitude_m - 150.0) < 10.0
+
+
+def test_rendered_frames_reproducible(scenario):
+    pytest.importorskip("camera.render")
+    a = Simulation(scenario, "kinematic", "rendered").step(None).frames
+    b = Simulation(scenario, "kinematic", "rendered").step(None).frames
+    assert all(np.array_equal(x.image, y.image) for x, y in zip(a, b, strict=True))

@@ -7,7 +7,7 @@ import pytest
 
 from camera.geodesy import Home
 from flightsim.autopilot import GUIDED, STABILIZE, Autopilot
-from flightsim.jsbsim_vehicle import JSBSimVehicle
+from flightsim.jsbsim_vehicle import STALL_ALPHA_RAD, JSBSimVehicle
 from flightsim.vehicle import G_MPS2, Controls, InitialState, KinematicVehicle, Vehicle, Wind
 
 HOME = Home(37.4, -122.0, 10.0)
@@ -103,3 +103,19 @@ def test_jsbsim_starts_trimmed():
     assert abs(s.airspeed_mps - 20.0) < 0.3
     assert abs(s.roll) < 0.01
     assert 0.0 < s.alpha_rad < math.radians(8.0)
+
+
+def test_aircraft_stalls_well_below_cruise():
+    v = make("jsbsim")
+    for speed in (14.0, 20.0, 25.0):  # trimmable level flight, alpha below the stall margin
+        s = v.reset(InitialState(airspeed_mps=speed), Wind())
+        trim = v.trim_controls()
+        for _ in range(250):
+            s = v.advance(trim, 0.02)
+        assert abs(s.altitude_m - 150.0) < 0.5 and abs(s.airspeed_mps - speed) < 0.3
+        assert s.alpha_rad < STALL_ALPHA_RAD
+    s = v.reset(InitialState(airspeed_mps=10.5), Wind())  # below the stall: cannot stay level
+    trim = v.trim_controls()
+    for _ in range(250):
+        s = v.advance(trim, 0.02)
+    assert abs(s.altitude_m - 150.0) > 3.0 or abs(s.airspeed_mps - 10.5) > 1.0
