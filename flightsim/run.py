@@ -24,7 +24,8 @@ log = logging.getLogger(__name__)
 
 DEFAULT_MAVLINK = ("udpout:127.0.0.1:14550", "tcpin:127.0.0.1:5760")
 DEFAULT_VIDEO_PORT = 5600
-MAX_LAG_S = 0.25  # behind the schedule by more than this (wall): give up catching up, count it
+MAX_LAG_S = 1.0  # behind the schedule by more than this (wall): stop catching up, rebase, count
+WARMUP_SIM_S = 2.0  # pacing is also reported from this much sim time on (first renders are slow)
 
 
 def add_parser(subparsers: Any) -> None:
@@ -207,6 +208,7 @@ def _loop(args, sim, endpoint, frames, recorder, truth, truth_record, stop) -> d
     late_resets = 0
     sleep_s = 0.0
     ticks = 0
+    warm: tuple[float, float] | None = None
     endpoint.service()
     while not stop.stop:
         if args.duration is not None and sim.time_s - sim_t0 >= args.duration - 1e-9:
@@ -234,11 +236,18 @@ def _loop(args, sim, endpoint, frames, recorder, truth, truth_record, stop) -> d
         elif delay < -MAX_LAG_S:
             anchor_wall, anchor_sim = time.monotonic(), sim.time_s  # fell behind: rebase
             late_resets += 1
-    wall = time.monotonic() - wall_t0
+        if warm is None and sim.time_s - sim_t0 >= WARMUP_SIM_S:
+            warm = (time.monotonic(), sim.time_s)
+    now = time.monotonic()
+    wall = now - wall_t0
     sim_elapsed = sim.time_s - sim_t0
+    steady = None
+    if warm is not None and now > warm[0] and sim.time_s > warm[1]:
+        steady = (sim.time_s - warm[1]) / (now - warm[0])
     return {
         "speedup": k,
         "achieved_speedup": sim_elapsed / wall if wall > 0 else float("nan"),
+        "achieved_speedup_after_warmup": steady,
         "sim_time_s": sim_elapsed,
         "wall_time_s": wall,
         "ticks": ticks,
