@@ -167,3 +167,18 @@ def test_ten_minute_scripted_flight_never_stalls_or_leaves_band(scenario):
     assert tr.t[-1] == pytest.approx(600.0, abs=0.02)
     assert not maneuvers.stalled(tr)
     assert np.max(np.abs(tr.altitude - 150.0)) <= 10.0
+
+
+def test_guided_pitch_and_throttle_targets(scenario):
+    sim = Simulation(scenario, "jsbsim", "none")
+    ap = sim.autopilot
+    ap.set_mode(GUIDED)
+    for _ in range(8):  # steady state after 8 s (the speed keeps changing at full throttle)
+        assert ap.set_attitude_target(sim.time_s, 0.0, math.radians(8.0), 0.9)
+        run(sim, 1.0)
+    s = sim.vehicle_state()
+    assert math.degrees(s.pitch) == pytest.approx(8.0, abs=0.5)
+    assert s.throttle == pytest.approx(0.9, abs=0.02)
+    assert s.climb_rate_mps > 0.5  # nose up at high throttle: climbing
+    run(sim, 4.0)  # targets forgotten: back to holding altitude at cruise throttle
+    assert sim.vehicle_state().throttle < 0.8
