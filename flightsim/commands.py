@@ -73,9 +73,25 @@ def add_parser(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("scenario", help="scenario TOML path or bundled name (e.g. paper-sim2)")
     p.add_argument("--duration", type=float, default=None, help="seconds (default: scenario)")
-    p.add_argument("--pattern", choices=PATTERNS, default="steps", help="roll pattern")
-    p.add_argument("--vehicle", choices=("jsbsim", "kinematic"), default=None)
-    p.add_argument("--camera", choices=("model", "rendered", "none"), default="none")
+    p.add_argument(
+        "--pattern",
+        choices=PATTERNS,
+        default="steps",
+        help="roll pattern: steps +-20 deg / 10 s, random +-30 deg / 5 s, sine 25 deg / 30 s, "
+        "timeout (20 deg for 10 s then none), loiter, rtl (default steps)",
+    )
+    p.add_argument(
+        "--vehicle",
+        choices=("jsbsim", "kinematic"),
+        default=None,
+        help="flight-dynamics backend (default: the scenario's aircraft.vehicle)",
+    )
+    p.add_argument(
+        "--camera",
+        choices=("model", "rendered", "none"),
+        default="none",
+        help="model: eq. (18) detections; rendered: camera.render frames (default none)",
+    )
     p.add_argument("--seed", type=int, default=None, help="override the scenario seed")
     p.add_argument("--log-hz", type=float, default=10.0, help="trajectory records per second")
     p.add_argument("--out", type=Path, default=None, help="output directory (default out/fly-NAME)")
