@@ -182,3 +182,16 @@ def test_guided_pitch_and_throttle_targets(scenario):
     assert s.climb_rate_mps > 0.5  # nose up at high throttle: climbing
     run(sim, 4.0)  # targets forgotten: back to holding altitude at cruise throttle
     assert sim.vehicle_state().throttle < 0.8
+
+
+@pytest.mark.parametrize("vehicle", ["jsbsim", "kinematic"])
+def test_loiter_holds_radius_in_wind(scenario, vehicle):
+    from flightsim.scenario import scenario_from_dict
+
+    raw = dict(scenario.raw)
+    raw["wind"] = {"north_mps": -3.0, "east_mps": 5.0}
+    sim = Simulation(scenario_from_dict(raw), vehicle, "none")
+    tr = maneuvers.fly_mode(sim, 150.0)
+    late = tr.t > 90.0
+    assert np.mean(np.abs(tr.radius[late] - 100.0)) <= 10.0
+    assert np.max(np.abs(tr.altitude[late] - 150.0)) < 3.0
