@@ -294,12 +294,17 @@ class Autopilot:
                 t = self._target
                 assert t is not None
                 return Demands(
-                    t.roll_rad, self._hold_alt, p.cruise_airspeed_mps, t.pitch_rad, t.throttle
+                    t.roll_rad,
+                    self.loiter.altitude_m,
+                    p.cruise_airspeed_mps,
+                    t.pitch_rad,
+                    t.throttle,
                 )
             if not self._guided_loiter:
                 # timed out: loiter where it is, as ArduPlane does
                 here = (float(s.position_ned[0]), float(s.position_ned[1]))
-                self.loiter = Loiter(here, p.loiter_radius_m, s.altitude_m, p.loiter_direction)
+                lo = self.loiter
+                self.loiter = Loiter(here, lo.radius_m, lo.altitude_m, lo.direction)
                 self._guided_loiter = True
             return self._orbit(s)
         if self.mode in (LOITER, CIRCLE, RTL):
