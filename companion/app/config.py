@@ -75,6 +75,14 @@ PLANNER_FIELDS = (
     Field("dt_s", float, 1.0, lo=0.05, hi=10.0, doc="planning step and control period"),
     Field("n_samples", int, 20, lo=2, hi=1000, doc="sampled observation sequences N_s"),
     Field("mode", str, "fast", choices=("fast", "faithful"), doc="planner implementation"),
+    Field(
+        "tie_break",
+        str,
+        "distance",
+        choices=("none", "distance"),
+        doc="among candidates tied within their 3-sigma bounds, take the one ending nearest the "
+        "predicted target mean (none: the paper's plain argmin)",
+    ),
     Field("u_max_rad_s", float, 0.2, lo=0.01, hi=1.0, doc="turn-rate limit"),
     Field("gain_per_s", float, 0.5, lo=0.0, lo_open=True, hi=10.0, doc="proportional gain"),
     Field("max_roll_deg", float, 35.0, lo=1.0, hi=60.0, doc="roll setpoint limit"),

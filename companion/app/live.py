@@ -113,6 +113,7 @@ class PlannerWorker:
                 dt_s=p["dt_s"],
                 n_samples=p["n_samples"],
                 mode=p["mode"],
+                tie_break=p["tie_break"],
             )
             self.planner = RecedingHorizonPlanner(self.platform, motion, sensor, rhc)
         self.prop = ProportionalController(p["gain_per_s"], p["u_max_rad_s"])
