@@ -195,3 +195,18 @@ def test_loiter_holds_radius_in_wind(scenario, vehicle):
     late = tr.t > 90.0
     assert np.mean(np.abs(tr.radius[late] - 100.0)) <= 10.0
     assert np.max(np.abs(tr.altitude[late] - 150.0)) < 3.0
+
+
+def test_guided_reposition_altitude_is_flown(scenario):
+    sim = Simulation(scenario, "jsbsim", "none")
+    ap = sim.autopilot
+    ap.set_mode(GUIDED)
+    ap.set_loiter((0.0, 0.0), 120.0, 170.0)
+    run(sim, 30.0)
+    s = sim.vehicle_state()
+    assert s.altitude_m == pytest.approx(170.0, abs=1.5)
+    assert ap.set_attitude_target(sim.time_s, math.radians(10.0))
+    run(sim, 2.0)
+    assert sim.vehicle_state().altitude_m == pytest.approx(170.0, abs=1.5)  # still held
+    run(sim, 60.0)  # timed out: orbit where it was, same radius and altitude
+    assert ap.loiter.radius_m == 120.0 and ap.loiter.altitude_m == 170.0
