@@ -247,13 +247,14 @@ def run_one(
     sensor = CameraSensor(
         scenario.camera, scenario.sensor.p_miss, scenario.sensor.bearing_sigma_rad
     )
-    centre = (
-        np.asarray(scenario.target.start_ne, float)
-        if spec.prior_centre == "target"
-        else np.zeros(2)
-    )
     half = np.asarray(spec.prior_half_extent_m, float)
-    prior = np.random.default_rng(prior_ss).uniform(centre - half, centre + half, (n_particles, 2))
+    prior_rng = np.random.default_rng(prior_ss)
+    if spec.prior_centre == "target":
+        # a correct prior: the box is placed so that the truth start is uniform inside it
+        centre = np.asarray(scenario.target.start_ne, float) + prior_rng.uniform(-half, half)
+    else:
+        centre = np.zeros(2)
+    prior = prior_rng.uniform(centre - half, centre + half, (n_particles, 2))
     pf = ParticleFilter.from_prior(motion, np.random.default_rng(pf_ss), prior)
     plan_rng = np.random.default_rng(plan_ss)
     platform = CoordinatedTurn(U_MAX)

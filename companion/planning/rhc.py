@@ -20,8 +20,9 @@ Two modes compute the same estimator:
   one array operation. Columns that are provably identical (candidates sharing a control prefix,
   samples that saw nothing from the same parent) are computed once.
 
-``tie_break="distance"``: when candidates cannot be told apart (their 3-sigma intervals overlap
-the best one's), choose among those the one ending nearest the predicted target mean at the end
+``tie_break="distance"``: when candidates cannot be told apart from the best (the mean of their
+paired cost difference over the same sampled sequences is within its 3-sigma bound), choose among
+those the one ending nearest the predicted target mean at the end
 of the horizon. Without it a target beyond the horizon's reach makes every candidate cost the
 same and the choice is noise (the finite horizon's myopia); with it the plane closes in until the
 entropy costs differ. ``none`` (default) is the paper's plain argmin.
@@ -40,6 +41,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.spatial import cKDTree
 
 from camera.geometry import Pose
 from companion.planning.pl_entropy import entropy_columns, triangulate
@@ -51,6 +54,8 @@ from companion.tracking.resampling import systematic
 
 MODES = ("fast", "faithful")
 TIE_BREAKS = ("none", "distance")
+TRUNCATE_SIGMAS = 6.0  # mixture terms beyond 6 sigma (< 2e-8 of the peak) are dropped
+SPARSE_AREA_FACTOR = 8.0  # sparse mixture when the cloud box exceeds 8 kernel discs
 
 
 @dataclass(frozen=True)
@@ -205,7 +210,10 @@ class RecedingHorizonPlanner:
         best = int(np.argmin(mean))
         rollout = self.platform.rollout(state, controls, cfg.dt_s)
         if cfg.tie_break == "distance":
-            tied = mean - bound <= mean[best] + bound[best]
+            # paired differences over the same sampled sequences (common random numbers)
+            diff = ev.costs - ev.costs[best]
+            d_mean, d_bound = cost_statistics(diff)
+            tied = d_mean <= d_bound
             if np.count_nonzero(tied) > 1:
                 aim = self.predicted_mean(positions, log_weights, rng)
                 end = np.stack([rollout.north[:, -1], rollout.east[:, -1]], axis=1)
@@ -359,19 +367,41 @@ class RecedingHorizonPlanner:
         self, x: np.ndarray, x_old: np.ndarray, log_w: np.ndarray, dt: float
     ) -> np.ndarray:
         """log sum_j w_j p(x_i | x_old_j) for every column of log-weights (N_old, U) -> (N, U),
-        one matrix product over the motion model's Gaussian components."""
+        one matrix product over the motion model's Gaussian components: dense for compact
+        clouds, truncated at ``TRUNCATE_SIGMAS`` (sparse, KD-tree pairs) for spread ones, with
+        rows that have no component within reach done exactly."""
         motion = self.motion
         means, clw, parent = motion.components(x_old, dt)
         var = motion.variance(dt)
         shift = np.max(log_w, axis=0)
         wcomp = np.exp(log_w[parent] - shift[None, :]) * np.exp(clw)[:, None]  # (K, U)
+        reach = TRUNCATE_SIGMAS * math.sqrt(var)
+        ext = np.ptp(np.vstack([x, means]), axis=0)
+        sparse = float(np.prod(ext + reach)) > SPARSE_AREA_FACTOR * math.pi * reach * reach
+        if sparse:
+            pairs = cKDTree(x).sparse_distance_matrix(cKDTree(means), reach, output_type="ndarray")
+            kern = coo_matrix(
+                (np.exp((-0.5 / var) * pairs["v"] ** 2), (pairs["i"], pairs["j"])),
+                shape=(len(x), len(means)),
+            ).tocsr()
+            mix = kern @ wcomp
+            empty = np.flatnonzero(np.diff(kern.indptr) == 0)
+            if len(empty):
+                mix[empty] = self._dense_kernel(x[empty], means, var) @ wcomp
+        else:
+            mix = (
+                self._dense_kernel(x, means, var).astype(np.float32) @ wcomp.astype(np.float32)
+            ).astype(float)
+        with np.errstate(divide="ignore"):
+            out = np.log(mix)
+        return out + shift[None, :] - math.log(2.0 * math.pi * var)
+
+    @staticmethod
+    def _dense_kernel(x: np.ndarray, means: np.ndarray, var: float) -> np.ndarray:
         centre = means.mean(axis=0)
         a, b = x - centre, means - centre
         d2 = np.sum(a * a, axis=1)[:, None] + np.sum(b * b, axis=1)[None, :] - 2.0 * (a @ b.T)
-        kern = np.exp((-0.5 / var) * np.maximum(d2, 0.0)).astype(np.float32)
-        with np.errstate(divide="ignore"):
-            out = np.log((kern @ wcomp.astype(np.float32)).astype(float))
-        return out + shift[None, :] - math.log(2.0 * math.pi * var)
+        return np.exp((-0.5 / var) * np.maximum(d2, 0.0))
 
 
 def _log_sum_exp_cols(a: np.ndarray) -> np.ndarray:

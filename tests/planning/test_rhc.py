@@ -81,9 +81,10 @@ def test_piecewise_linear_entropy_of_uniform_square_and_batching():
     assert np.allclose(batch, single)
 
 
-def test_fast_mixture_matches_motion_reference():
+@pytest.mark.parametrize("spread_m", [3.0, 40.0])  # dense and truncated (sparse) paths
+def test_fast_mixture_matches_motion_reference(spread_m):
     rng = np.random.default_rng(1)
-    x_old = rng.normal(0, 10, (300, 2))
+    x_old = rng.normal(0, spread_m, (300, 2))
     x_new = MOTION.sample(x_old, 1.0, rng)
     lw = rng.normal(0, 2, (300, 3))
     pl = RecedingHorizonPlanner(CoordinatedTurn(0.2), MOTION, SENSOR)
@@ -164,6 +165,6 @@ def test_batched_entropy_equals_tracking_piecewise_linear(detected):
     z = sensor.predict(x[:1]).bearing[0] + 0.01 if detected else None
     ll = sensor.log_likelihood(z, x)
     ref = piecewise_linear(ParticleSet(x_old, lw), ParticleSet(x, lw), ll, MOTION, 1.0)
-    log_f = log_f_at(x, ParticleSet(x_old, lw), MOTION, 1.0, ll, method="exact")
+    log_f = log_f_at(x, ParticleSet(x_old, lw), MOTION, 1.0, ll)  # as the estimator does
     got = entropy_columns(triangulate(x, MOTION.radius(1.0)), log_f)[0]
     assert got == pytest.approx(ref, abs=1e-9)

@@ -1,0 +1,97 @@
+"""Planner latency: the standard receding-horizon plan (25 candidates, T = 6, N_s = 20).
+
+Fast mode at 500, 2000 and 5000 particles and faithful mode (Algorithm 1 to the letter) at 500,
+each for a spread cloud (the uniform 300 m x 200 m prior of Simulation 2) and a tight one (a
+tracked target, a few metres across, ahead of the aircraft). Prints and optionally writes JSON:
+``{"fast": {"spread": {"500": {"p50_ms", "p95_ms"}, ...}, "tight": {...}}, "faithful": {...}}``.
+
+Usage: ``benchmarks/planner.py --json out/bench/planner.json [--repeats 15] [--faithful-repeats 3]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+# benchmarks/camera.py would shadow the camera package when this file runs as a script
+_HERE = Path(__file__).resolve().parent
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
+
+from camera.geometry import CameraModel  # noqa: E402
+from camera.roads import Road, RoadNetwork  # noqa: E402
+from companion.planning.platform import CoordinatedTurn, PlatformState  # noqa: E402
+from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig  # noqa: E402
+from companion.tracking.camera_sensor import CameraSensor  # noqa: E402
+from companion.tracking.motion import RoadMotion  # noqa: E402
+
+STATE = PlatformState(-250.0, -200.0, math.radians(45.0), 20.0, 150.0)
+
+
+def clouds(n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
+    """The two benchmark particle clouds of ``n`` particles."""
+    spread = rng.uniform([-300.0, -220.0], [0.0, -20.0], (n, 2))
+    ahead = np.array([STATE.north_m, STATE.east_m]) + 60.0 * np.array([1.0, 1.0]) / math.sqrt(2)
+    tight = ahead + rng.normal(0.0, [6.0, 3.0], (n, 2))
+    return {"spread": spread, "tight": tight}
+
+
+def time_plans(planner: RecedingHorizonPlanner, pts: np.ndarray, repeats: int) -> dict[str, float]:
+    """p50 / p95 wall time of ``planner.plan`` in milliseconds (one warm-up plan first)."""
+    lw = np.zeros(len(pts))
+    planner.plan(STATE, pts, lw, np.random.default_rng(0))
+    ms = []
+    for r in range(repeats):
+        t0 = time.perf_counter()
+        planner.plan(STATE, pts, lw, np.random.default_rng(r + 1))
+        ms.append(1e3 * (time.perf_counter() - t0))
+    return {
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p95_ms": float(np.percentile(ms, 95)),
+        "repeats": repeats,
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", type=Path, help="write the JSON here")
+    ap.add_argument("--repeats", type=int, default=15, help="timed plans per fast case")
+    ap.add_argument("--faithful-repeats", type=int, default=3, help="timed faithful plans")
+    ap.add_argument("--sizes", type=int, nargs="+", default=[500, 2000, 5000])
+    args = ap.parse_args(argv)
+    cam = CameraModel(640, 480, hfov_rad=math.radians(24.0))
+    sensor = CameraSensor(cam)
+    road = RoadNetwork(
+        [Road(np.array([[-600.0, -500.0], [-150.0, -120.0], [100.0, 150.0]]), direction="forward")]
+    )
+    motion = RoadMotion(road, 15.0, 5.0)
+    platform = CoordinatedTurn(0.2)
+    rng = np.random.default_rng(42)
+    out: dict = {"fast": {"spread": {}, "tight": {}}, "faithful": {"spread": {}, "tight": {}}}
+    fast = RecedingHorizonPlanner(platform, motion, sensor, RhcConfig())
+    faithful = RecedingHorizonPlanner(platform, motion, sensor, RhcConfig(mode="faithful"))
+    for n in args.sizes:
+        for name, pts in clouds(n, rng).items():
+            out["fast"][name][str(n)] = time_plans(fast, pts, args.repeats)
+            print(f"fast {name} {n}: {out['fast'][name][str(n)]}", file=sys.stderr)
+    for name, pts in clouds(500, rng).items():
+        out["faithful"][name]["500"] = time_plans(faithful, pts, args.faithful_repeats)
+        print(f"faithful {name} 500: {out['faithful'][name]['500']}", file=sys.stderr)
+    out["load_average"] = list(os.getloadavg())
+    out["cpu_count"] = os.cpu_count()
+    text = json.dumps(out, indent=2)
+    print(text)
+    if args.json is not None:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(text + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
