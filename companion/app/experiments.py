@@ -314,7 +314,9 @@ def _register_kalman(sub: Any) -> None:
     p.set_defaults(func=_run_kalman_cli)
 
 
-EXPERIMENTS: list[Callable[[Any], None]] = [_register_kalman]
+from companion.app.sim_experiments import SIM_EXPERIMENTS  # noqa: E402  (sim2-sim4)
+
+EXPERIMENTS: list[Callable[[Any], None]] = [_register_kalman, *SIM_EXPERIMENTS]
 
 
 def add_parser(subparsers: Any) -> None:
