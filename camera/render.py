@@ -38,6 +38,7 @@ _MAX_MOSAIC = 2048  # texels along the longer side of the per-frame mosaic
 _CELL_M = 50.0  # distractor cells (independent of the tile level)
 _MAX_DISTRACTOR_M = 16.0
 _SUPERSAMPLE = 4
+_COARSE = 4  # texels between the coarse colour samples of a tile
 
 GRASS_BGR = (np.array([42.0, 124.0, 78.0]), np.array([38.0, 104.0, 96.0]))
 SOIL_BGR = np.array([72.0, 102.0, 136.0])
@@ -347,8 +348,8 @@ class GroundScene:
         return np.ascontiguousarray(out)
 
     def _detail(self, level: int) -> np.ndarray:
-        """Fine brightness detail (tile_px, tile_px) float32, periodic over one tile so every
-        tile reuses it (octaves of about 3, 1.1 and 0.55 m plus per-texel grain at level 0)."""
+        """Fine brightness detail (tile_px, tile_px, 3) float32 factors, periodic over one tile so
+        every tile reuses it (octaves of about 3, 1.1 and 0.55 m; per-texel grain at level 0)."""
         d = self._details.get(level)
         if d is not None:
             return d
@@ -369,13 +370,19 @@ class GroundScene:
         if level == 0:
             gi, gj = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
             factor += (_hash_uniform(self.seed, 8, gi, gj) - 0.5) * 0.08
-        d = factor.astype(np.float32)[..., None]
+        d = np.ascontiguousarray(np.repeat(factor.astype(np.float32)[..., None], 3, axis=2))
         self._details[level] = d
         return d
 
     def _make_tile(self, level: int, i: int, j: int) -> np.ndarray:
+        """Ground colour from the coarse noise (soil patches, two grasses) sampled every
+        ``_COARSE`` texels on a grid that includes the tile's edges (shared with the neighbours,
+        so tiles join), bilinearly upsampled, times the periodic fine detail; then roads and
+        distractors."""
         s = self.texel_m * 2**level
-        north, east = self.texel_centres(level, i, j)
+        size = self.tile_size_m(level)
+        k = np.arange(self.tile_px // _COARSE + 1) * (_COARSE * s)
+        north, east = (i + 1) * size - k, j * size + k
 
         def octave(salt: int, spacing: float) -> np.ndarray | float:
             return self._noise(north, east, salt, spacing) if spacing >= 2.0 * s else 0.0
@@ -384,10 +391,18 @@ class GroundScene:
         m = np.clip((soil - 0.12) / 0.12 + 0.5, 0.0, 1.0).astype(np.float32)[..., None]
         g_mix = np.clip(0.5 + 1.5 * octave(4, 31.0), 0.0, 1.0).astype(np.float32)[..., None]
         g0, g1, soil_c = (c.astype(np.float32) for c in (*GRASS_BGR, SOIL_BGR))
-        img = g0 + (g1 - g0) * g_mix
-        img += (soil_c - img) * m
-        img *= self._detail(level)
-        tile = np.ascontiguousarray(np.clip(img, 0.0, 255.0), dtype=np.uint8)
+        coarse = g0 + (g1 - g0) * g_mix
+        coarse += (soil_c - coarse) * m
+        # texel centre x + 0.5 lies at sample coordinate (x + 0.5) / _COARSE
+        a = 1.0 / _COARSE
+        up = cv2.warpAffine(
+            np.ascontiguousarray(coarse),
+            np.array([[a, 0.0, 0.5 * a], [0.0, a, 0.5 * a]]),
+            (self.tile_px, self.tile_px),
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        tile = cv2.convertScaleAbs(cv2.multiply(up, self._detail(level)))
         self._draw_roads(tile, level, i, j)
         if self.distractors:
             self._draw_distractors(tile, level, i, j)
