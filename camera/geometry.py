@@ -18,7 +18,9 @@ miss the ground (at or above the horizon) are handled by clipping the image in t
 normalised plane against the half-plane of rays that point down enough to land beyond that range;
 the result is then cut by the range disk (a 64-gon). ``Footprint.clipped`` tells that either cut
 happened. A camera that sees no ground (all rays above the horizon, or altitude <= 0) has an empty
-footprint. ``in_footprint`` uses the same definition (in image, in front, within range).
+footprint. ``in_footprint`` uses the same definition (in image, in front, within range). With lens
+distortion the image border is sampled at 32 points per edge (a polygon of 128 vertices), while
+``in_footprint`` and ``project`` use the exact distortion model.
 
 A pose with a NaN or infinite value is rejected by ``Pose`` with a ValueError.
 """
