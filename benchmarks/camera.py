@@ -17,6 +17,8 @@ Keys written (640 x 480, 24 deg hfov, default renderer with distractors on):
   random frames (altitude 100-200 m, roll +-30 deg, pitch +-10 deg, any yaw, target in, partly
   in and out of view, distractors on), counted as in ``camera.evaluate`` (its docstring defines
   full/partial/absent frames, which detection is the target, recall and precision).
+- ``tiles_cached``, ``tile_cache_mb``, ``peak_rss_mb``: memory after the random frames, which
+  are spread over a 2 km x 2 km area (the tile cache is bounded by ``tile_cache_mb``, 256 MB).
 Load (``os.getloadavg``) is recorded beside the timings: the machine is shared.
 """
 
@@ -26,6 +28,7 @@ import argparse
 import json
 import math
 import os
+import resource
 import sys
 import time
 from pathlib import Path
@@ -163,6 +166,9 @@ def main(argv: list[str] | None = None) -> int:
         frames_absent=tally.absent,
         detections=tally.detections,
         true_detections=tally.true_detections,
+        tiles_cached=len(renderer.scene._tiles),
+        tile_cache_mb=round(sum(t.nbytes for t in renderer.scene._tiles.values()) / 2**20, 1),
+        peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         load_after=" ".join(f"{x:.2f}" for x in os.getloadavg()),
     )
     args.json.parent.mkdir(parents=True, exist_ok=True)
