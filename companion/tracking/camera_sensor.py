@@ -24,30 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from camera.config import Field
 from camera.geometry import CameraModel, Pose
-
-SENSOR_FIELDS: tuple[Field, ...] = (
-    Field("p_miss", float, 0.1, lo=0.0, hi=1.0, hi_open=True, doc="miss probability in F(y)"),
-    Field("sigma_deg", float, 2.5, lo=0.0, lo_open=True, hi=45.0, doc="bearing noise (1 sigma)"),
-    Field(
-        "false_alarm_prob",
-        float,
-        0.0,
-        lo=0.0,
-        hi=1.0,
-        hi_open=True,
-        doc="probability of a clutter detection in a frame without the target",
-    ),
-    Field(
-        "attitude_sigma_deg",
-        float,
-        0.0,
-        lo=0.0,
-        hi=45.0,
-        doc="attitude uncertainty, inflates the bearing sigma in quadrature",
-    ),
-)
 
 N_UNIFORMS = 5  # per sampled observation: particle, miss, false alarm, 2 clutter angles
 
@@ -90,17 +67,6 @@ class CameraSensor:
             [math.atan((camera.width - 0.5 - cx) / fx), math.atan((camera.height - 0.5 - cy) / fy)]
         )
         self.clutter_log_density = -float(np.log(np.prod(self.bearing_hi - self.bearing_lo)))
-
-    @classmethod
-    def from_config(cls, camera: CameraModel, cfg: dict) -> CameraSensor:
-        """From a table validated with ``SENSOR_FIELDS`` (degrees at the edge)."""
-        return cls(
-            camera,
-            cfg["p_miss"],
-            math.radians(cfg["sigma_deg"]),
-            cfg["false_alarm_prob"],
-            math.radians(cfg["attitude_sigma_deg"]),
-        )
 
     def at(self, pose: Pose) -> PosedCameraSensor:
         """The sensor model with the camera at ``pose``."""
