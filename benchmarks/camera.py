@@ -8,7 +8,8 @@ Keys written (640 x 480, 24 deg hfov, default renderer with distractors on):
   circle at 150 m flown at 25 m/s and 10 frames/s, tiles generated on demand as they come into
   view (included in the time); ``render_fps_effects`` the same with noise 3, blur 0.6 px and
   exposure jitter 0.15 (the detection frames' settings).
-- ``classify_fps``: ``ColourClassifier.detect`` on the random detection frames below.
+- ``classify_fps``: ``ColourClassifier.detect`` on the random detection frames below (each call
+  timed on its own).
 - ``project_us_5000``: ``predicted_bearing`` of 5000 ground points (best of 5 x 200 calls);
   ``in_footprint_us_5000`` likewise.
 - ``footprint_error_m``: the largest footprint corner error against the closed-form flat-ground
@@ -141,19 +142,16 @@ def main(argv: list[str] | None = None) -> int:
         out[key], out[key.replace("fps", "tiles_generated")] = render_circle(r, rng)
     # detection quality on random frames
     tally = Tally()
-    frames = []
+    classify_s = 0.0
     for _ in range(args.frames):
         case = random_case(rng, camera)
         img = renderer.render(case.pose, case.target_ne, case.heading, rng)
+        t0 = time.perf_counter()
         dets = classifier.detect(img, camera, case.pose.altitude_m)
+        classify_s += time.perf_counter() - t0
         centre, corners = renderer.target_pixels(case.pose, case.target_ne, case.heading)
         score_frame(tally, camera, case, centre, corners, dets)
-        if len(frames) < 300:
-            frames.append((img, case.pose.altitude_m))
-    t0 = time.perf_counter()
-    for img, alt in frames:
-        classifier.detect(img, camera, alt)
-    out["classify_fps"] = round(len(frames) / (time.perf_counter() - t0), 1)
+    out["classify_fps"] = round(args.frames / classify_s, 1)
     err = np.degrees(np.array(tally.bearing_errors_rad))
     out.update(
         detection_recall=round(tally.recall, 4),
