@@ -220,16 +220,17 @@ class SimStreamSource(FrameSource):
             self._push(VideoFrame(header.seq, header.timestamp_us * 1e-6, image))
 
     def _drop_connection(self) -> None:
-        if self._sock is not None:
-            try:
-                self._sock.shutdown(2)  # SHUT_RDWR: wakes a blocked read
-            except OSError:
-                pass
-            try:
-                self._sock.close()
-            except OSError:
-                pass
-        self._sock = None
+        sock, self._sock = self._sock, None  # the reader and close() may both get here
+        if sock is None:
+            return
+        try:
+            sock.shutdown(2)  # SHUT_RDWR: wakes a blocked read
+        except OSError:
+            pass
+        try:
+            sock.close()
+        except OSError:
+            pass
 
     def close(self) -> None:
         self._stop.set()

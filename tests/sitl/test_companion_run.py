@@ -1,0 +1,97 @@
+"""`companion run` end to end: `flightsim run` and the companion as two real processes over UDP
+and TCP on 127.0.0.1; the companion must find the target and keep an accurate estimate."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from tests.sitl.conftest import ROOT, free_port
+
+SCENARIO = ROOT / "tests" / "data" / "e2e_track.toml"
+
+
+def _truth(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+    t = np.array([r["time_s"] for r in rows])
+    return t, np.array([r["target"]["position_ne"] for r in rows])
+
+
+@pytest.mark.e2e
+def test_companion_acquires_and_tracks(sitl, tmp_path):
+    mav_port, video_port = free_port(), free_port(socket.SOCK_STREAM)
+    sim = sitl(
+        str(SCENARIO),
+        "--speedup",
+        "2",
+        "--duration",
+        "75",
+        "--mavlink",
+        f"udpout:127.0.0.1:{mav_port}",
+        "--video-port",
+        str(video_port),
+        name="sim",
+    )
+    sim.wait_ready()
+    out = tmp_path / "companion"
+    cmd = [
+        sys.executable,
+        "-m",
+        "companion",
+        "run",
+        "--connect",
+        f"udpin:127.0.0.1:{mav_port}",
+        "--video",
+        f"sim://127.0.0.1:{video_port}",
+        "--config",
+        str(SCENARIO),
+        "--engage",
+        "--out",
+        str(out),
+        "--duration",
+        "65",
+        "--no-overlay",
+    ]
+    log = (tmp_path / "companion.log").open("w")
+    proc = subprocess.Popen(
+        cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+    )
+    try:
+        rc = proc.wait(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=15)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=5)
+        log.close()
+    sim.stop()
+    text = (tmp_path / "companion.log").read_text()
+    assert rc == 0, text
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["handed_back"] is True  # GUIDED -> LOITER on exit
+    assert summary["setpoint_rate_hz"] >= 5.0
+    assert summary["detections"] >= 5, summary
+    assert summary["frames_processed"] >= 400
+
+    t_truth, target = _truth(sim.out / "truth.jsonl")
+    steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
+    frames = [s for s in steps if s["kind"] == "frame"]
+    first = next(i for i, s in enumerate(frames) if s["used"] is not None)
+    errors = []
+    for s in frames[first:]:
+        j = min(int(np.searchsorted(t_truth, s["time_s"])), len(t_truth) - 1)
+        errors.append(np.linalg.norm(np.asarray(s["estimate"]["mean_ne"]) - target[j]))
+    errors = np.asarray(errors)
+    # before acquisition the estimate is the prior's mean, far from a car 100+ m down the road
+    assert np.sqrt(np.mean(errors**2)) <= 20.0, (np.median(errors), errors.max())
+    assert {"plan", "frame"} <= {s["kind"] for s in steps}
