@@ -42,6 +42,7 @@ class ParticleFilter:
     last_dt: float | None = None
     last_sensor: SensorModel | None = None
     last_z: Observation = None
+    last_rejected: bool = False
     resample_count: int = 0
     recoveries: dict[str, int] = field(
         default_factory=lambda: {"nan_likelihood": 0, "all_weights_zero": 0, "nan_position": 0}
@@ -72,6 +73,7 @@ class ParticleFilter:
         self.predicted = self.particles
         self.last_dt = float(dt)
         self.last_loglik = None
+        self.last_rejected = False
         return self.particles
 
     def update(self, sensor: SensorModel, z: Observation) -> ParticleSet:
@@ -82,7 +84,8 @@ class ParticleFilter:
             ll = np.where(bad, -np.inf, ll)
             self.recoveries["nan_likelihood"] += 1
         new = self.particles.log_weights + ll
-        if not np.any(np.isfinite(new)):
+        self.last_rejected = not np.any(np.isfinite(new))
+        if self.last_rejected:
             self.recoveries["all_weights_zero"] += 1
             ll = np.zeros_like(ll)
             new = self.particles.log_weights.copy()
@@ -98,16 +101,18 @@ class ParticleFilter:
             return float("nan")
         est = get_estimator(estimator) if isinstance(estimator, str) else estimator
         ll = self.last_loglik
-        fn = None
-        if ll is None:  # predicted only: the entropy of the prediction (uninformative observation)
+        sensor, z = self.last_sensor, self.last_z
+        if ll is None or sensor is None or self.last_rejected:
+            # predicted only, or the observation was rejected: no information from z
             ll = np.zeros(self.predicted.n)
-            fn = lambda x: np.zeros(len(x))  # noqa: E731
-        elif self.last_sensor is not None:
-            sensor, z = self.last_sensor, self.last_z
-            if self.recoveries["all_weights_zero"] and not np.any(ll):
-                fn = lambda x: np.zeros(len(x))  # noqa: E731  (observation rejected)
-            else:
-                fn = lambda x: sensor.log_likelihood(z, x)  # noqa: E731
+
+            def fn(x: np.ndarray) -> np.ndarray:
+                return np.zeros(len(x))
+        else:
+
+            def fn(x: np.ndarray) -> np.ndarray:
+                return sensor.log_likelihood(z, x)
+
         return float(est(self.prev, self.predicted, ll, self.motion, self.last_dt, fn))
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:

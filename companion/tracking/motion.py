@@ -38,26 +38,7 @@ class MotionModel(Protocol):
 
     dim: int
 
-    def sample(self, positions: np.ndarray, dt: float, rng: np.random.Generator) -> np.ndarray:
-        """Draw ``x_k ~ p(. | x_{k-1})`` for each row of ``positions (N, d)``."""
-        x = np.asarray(positions, float).reshape(-1, self.dim)
-        n = len(x)
-        means, log_w, parent = self.components(x, dt)
-        w = np.exp(log_w)
-        u = rng.random(n)
-        chosen = _kth_of_parent(parent, 0, n)
-        acc = w[chosen]
-        k = 1
-        while True:  # walk each parent's cumulative component weights (at most a few)
-            kth = _kth_of_parent(parent, k, n)
-            has = kth >= 0
-            if not np.any(has):
-                break
-            move = has & (u >= acc)
-            chosen[move] = kth[move]
-            acc[has] += w[kth[has]]
-            k += 1
-        return means[chosen] + self.sigma(dt) * rng.standard_normal((n, self.dim))
+    def sample(self, positions: np.ndarray, dt: float, rng: np.random.Generator) -> np.ndarray: ...
 
     def log_density(self, x_new: np.ndarray, x_old: np.ndarray, dt: float) -> np.ndarray: ...
 
@@ -117,21 +98,23 @@ class IsotropicMixtureMotion:
     def sample(self, positions: np.ndarray, dt: float, rng: np.random.Generator) -> np.ndarray:
         """Draw ``x_k ~ p(. | x_{k-1})`` for each row of ``positions (N, d)``."""
         x = np.asarray(positions, float).reshape(-1, self.dim)
-        means, log_w, parent = self.components(x, dt)
         n = len(x)
-        # pick one component per parent: cumulative weights within each parent's block
+        means, log_w, parent = self.components(x, dt)
         w = np.exp(log_w)
-        order = np.argsort(parent, kind="stable")
-        means, w, parent = means[order], w[order], parent[order]
-        cw = np.cumsum(w)
-        start = np.searchsorted(parent, np.arange(n), side="left")
-        base = np.where(start > 0, cw[np.maximum(start - 1, 0)], 0.0)
-        u = base + rng.random(n) * (
-            cw[np.searchsorted(parent, np.arange(n), side="right") - 1] - base
-        )
-        pick = np.minimum(np.searchsorted(cw, u, side="right"), len(cw) - 1)
-        pick = np.clip(pick, start, np.searchsorted(parent, np.arange(n), side="right") - 1)
-        return means[pick] + self.sigma(dt) * rng.standard_normal((n, self.dim))
+        u = rng.random(n)
+        chosen = _kth_of_parent(parent, 0, n)
+        acc = w[chosen]
+        k = 1
+        while True:  # walk each parent's cumulative component weights (at most a few)
+            kth = _kth_of_parent(parent, k, n)
+            has = kth >= 0
+            if not np.any(has):
+                break
+            move = has & (u >= acc)
+            chosen[move] = kth[move]
+            acc[has] += w[kth[has]]
+            k += 1
+        return means[chosen] + self.sigma(dt) * rng.standard_normal((n, self.dim))
 
     def log_density(self, x_new: np.ndarray, x_old: np.ndarray, dt: float) -> np.ndarray:
         """Exact dense ``log p(x_new[m] | x_old[n])`` as an ``(M, N)`` array (reference path)."""
