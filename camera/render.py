@@ -181,16 +181,12 @@ def _inset_convex(poly: np.ndarray, d: float) -> np.ndarray:
     n = np.column_stack([-e[:, 1], e[:, 0]]) * math.copysign(1.0, area2)  # inward normals
     n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
     q = p + d * n  # a point on each shifted edge line (edge i from p[i] along e[i])
-    out = np.empty_like(p)
-    for i in range(len(p)):
-        j = i - 1  # previous edge meets edge i at vertex i
-        a = np.column_stack([e[j], -e[i]])
-        if abs(np.linalg.det(a)) < 1e-12:
-            out[i] = p[i] + d * n[i]
-            continue
-        t = np.linalg.solve(a, q[i] - q[j])
-        out[i] = q[j] + t[0] * e[j]
-    return out
+    qp, ep = np.roll(q, 1, axis=0), np.roll(e, 1, axis=0)  # previous edge meets edge i at p[i]
+    den = ep[:, 0] * e[:, 1] - ep[:, 1] * e[:, 0]
+    dq = q - qp
+    ok = np.abs(den) > 1e-12
+    t = np.where(ok, (dq[:, 0] * e[:, 1] - dq[:, 1] * e[:, 0]) / np.where(ok, den, 1.0), 0.0)
+    return np.where(ok[:, None], qp + t[:, None] * ep, q)
 
 
 class GroundScene:

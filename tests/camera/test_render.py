@@ -183,3 +183,21 @@ def test_tile_noise_matches_the_interpolation_matrix_reference() -> None:
         )
         ref = an @ (_hash_uniform(8, salt, gi, gj) - 0.5) @ ae.T
         np.testing.assert_allclose(scene._noise(north, east, salt, spacing), ref, atol=1e-5)
+
+
+def test_inset_convex_moves_edges_inward_for_either_orientation() -> None:
+    from camera.render import _inset_convex
+
+    quad = np.array([[0.0, 0.0], [10.0, 1.0], [9.0, 5.0], [-1.0, 4.0]])
+    for poly in (quad, quad[::-1]):
+        inner = _inset_convex(poly, 0.5)
+        for k in range(4):  # each inset edge is parallel to, and 0.5 inside, its original
+            a, b = poly[k], poly[(k + 1) % 4]
+            e = (b - a) / np.linalg.norm(b - a)
+            for v in (inner[k], inner[(k + 1) % 4]):
+                dist = abs(e[0] * (v - a)[1] - e[1] * (v - a)[0])
+                assert dist == pytest.approx(0.5, abs=1e-12)
+        assert np.all(
+            np.linalg.norm(inner - poly.mean(axis=0), axis=1)
+            < np.linalg.norm(poly - poly.mean(axis=0), axis=1)
+        )
