@@ -4,7 +4,8 @@ Usage: ``python benchmarks/sitl_pacing.py --json PATH [--scenario demo] [--k-max
 
 Each run is a fresh `flightsim run` (JSBSim vehicle, rendered camera) with a MAVLink UDP link and
 the frame stream; a client thread reads every frame (JPEG, 10 fps of sim time) so the video path
-is really exercised. Keys written:
+is really exercised (the client reads whole messages without decoding them: its CPU is not the
+simulator's). Keys written:
 - ``runs``: one row per K: ``speedup`` asked, ``achieved_speedup`` (sim time / wall time over the
   whole run, from the run's summary.json), ``achieved_speedup_after_warmup`` (from 2 s of sim time
   on: the first renders generate ground tiles), ``frames_received`` by the client,
@@ -33,13 +34,23 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from camera.frame_wire import read_frame  # noqa: E402
+from camera.frame_wire import HEADER, unpack_header  # noqa: E402
 
 
 def _free_port(kind: int) -> int:
     with socket.socket(socket.AF_INET, kind) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def _exact(sock: socket.socket, n: int) -> bytes:
+    buf = bytearray()
+    while len(buf) < n:
+        chunk = sock.recv(min(n - len(buf), 1 << 20))
+        if not chunk:
+            raise ConnectionError("closed")
+        buf += chunk
+    return bytes(buf)
 
 
 def _reader(port: int, counter: list[int], stop: threading.Event) -> None:
@@ -54,8 +65,9 @@ def _reader(port: int, counter: list[int], stop: threading.Event) -> None:
             time.sleep(0.05)
     sock.settimeout(30.0)
     try:
-        while True:
-            read_frame(sock)
+        while True:  # whole messages, not decoded: the client's CPU is not the sim's to measure
+            header = unpack_header(_exact(sock, HEADER.size))
+            _exact(sock, header.header_size - HEADER.size + header.payload_size)
             counter[0] += 1
     except (ConnectionError, OSError):
         pass

@@ -4,7 +4,9 @@ The wire format (a 28-byte header with seq, sim timestamp in us, encoding, size,
 BGR payload) is ``camera.frame_wire``, the codec the companion reads with; README "Frame stream"
 documents it. Each client has a short queue; when it is full the oldest queued frame is dropped
 and counted, so a slow client loses frames and the simulation never waits for it. Encoding
-happens once per frame in the caller's thread; sending happens in one thread per client.
+happens once per frame in an encoder thread (OpenCV releases the GIL while it compresses, so it
+runs beside the simulation loop; if it falls behind, the oldest waiting frame is dropped and
+counted too); sending happens in one thread per client.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 import logging
 import socket
 import threading
+import time
 from collections import deque
 
 import numpy as np
@@ -104,9 +107,16 @@ class FrameServer:
         self.frames_published = 0
         self.frames_sent_finished = 0
         self.frames_dropped_finished = 0
+        self.frames_dropped_encoder = 0
         self.running = True
+        self._pending: deque[tuple[int, float, np.ndarray]] = deque()
+        self._pending_cond = threading.Condition()
         self.accept_thread = threading.Thread(target=self._accept, name="frame-accept", daemon=True)
         self.accept_thread.start()
+        self.encoder_thread = threading.Thread(
+            target=self._encode, name="frame-encode", daemon=True
+        )
+        self.encoder_thread.start()
         log.info("frame stream on tcp %s:%d (%s)", host, self.port, encoding)
 
     def _accept(self) -> None:
@@ -138,33 +148,63 @@ class FrameServer:
         return bool(self._live_clients())
 
     def publish(self, seq: int, time_s: float, image: np.ndarray) -> None:
-        """Offer one frame to every connected client; never blocks on a client."""
+        """Offer one frame to every connected client; never blocks on a client or the encoder."""
         self.frames_published += 1
-        clients = self._live_clients()
-        if not clients:
+        if not self._live_clients():
             return
-        message = encode_frame(seq, time_s, image, self.encoding, self.jpeg_quality)
-        for c in clients:
-            c.offer(message)
+        with self._pending_cond:
+            if len(self._pending) >= self.queue_len:
+                self._pending.popleft()
+                self.frames_dropped_encoder += 1
+            self._pending.append((seq, time_s, np.array(image, dtype=np.uint8, copy=True)))
+            self._pending_cond.notify()
+
+    def _encode(self) -> None:
+        while True:
+            with self._pending_cond:
+                while not self._pending and self.running:
+                    self._pending_cond.wait(0.5)
+                if not self._pending:
+                    return
+                seq, time_s, image = self._pending.popleft()
+            message = encode_frame(seq, time_s, image, self.encoding, self.jpeg_quality)
+            for c in self._live_clients():
+                c.offer(message)
+
+    def drain(self, timeout_s: float = 5.0) -> bool:
+        """Wait (bounded) until every published frame has been encoded and queued to clients."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            with self._pending_cond:
+                if not self._pending:
+                    return True
+            time.sleep(0.005)
+        return False
 
     def stats(self) -> dict[str, int]:
         """Frames published, sent and dropped (summed over every client so far)."""
         clients = self._live_clients()
+        by_clients = self.frames_dropped_finished + sum(c.dropped for c in clients)
         return {
             "published": self.frames_published,
             "sent": self.frames_sent_finished + sum(c.sent for c in clients),
-            "dropped": self.frames_dropped_finished + sum(c.dropped for c in clients),
+            "dropped": by_clients + self.frames_dropped_encoder,
+            "dropped_encoder": self.frames_dropped_encoder,
             "clients": len(clients),
         }
 
     def close(self) -> None:
         """Stop accepting, disconnect every client, join the threads (bounded)."""
+        self.drain(2.0)
         self.running = False
+        with self._pending_cond:
+            self._pending_cond.notify_all()
         try:
             self.listener.close()
         except OSError:
             pass
         self.accept_thread.join(timeout=2.0)
+        self.encoder_thread.join(timeout=2.0)
         for c in self._live_clients():
             c.close()
             c.thread.join(timeout=2.0)

@@ -397,9 +397,9 @@ class MavlinkEndpoint:
             return
         try:
             handler(link, msg)
-        except (ValueError, TypeError, OverflowError, struct.error) as exc:
+        except Exception as exc:  # a malformed request must never stop the simulator
             self.stats.bad_packets += 1
-            log.debug("link %d: cannot handle %s: %s", link.index, kind, exc)
+            log.warning("link %d: cannot handle %s: %s", link.index, kind, exc)
 
     def _for_us(self, msg: Any) -> bool:
         ts = getattr(msg, "target_system", 0)

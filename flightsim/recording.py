@@ -12,7 +12,6 @@
 from __future__ import annotations
 
 import json
-import math
 import struct
 import threading
 import time
@@ -51,49 +50,17 @@ class TlogWriter:
             self.fh.close()
 
 
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, np.ndarray):
-        return [_jsonable(v) for v in value.tolist()]
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, float | np.floating):
-        v = float(value)
-        return round(v, 6) if math.isfinite(v) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
-
-
 def truth_record(time_s: float, state: Any, target: Any, mode: int, armed: bool) -> dict:
-    """One truth.jsonl line: sim time, aircraft true state and target truth (SI units, radians)."""
+    """One truth.jsonl line: sim time, mode, aircraft true state and target truth (SI, radians)."""
     rec: dict[str, Any] = {
-        "time_s": time_s,
+        "time_s": float(time_s),
         "mode": int(mode),
         "armed": bool(armed),
-        "aircraft": {
-            "position_ned": state.position_ned,
-            "velocity_ned": state.velocity_ned,
-            "roll": state.roll,
-            "pitch": state.pitch,
-            "yaw": state.yaw,
-            "p": state.p,
-            "q": state.q,
-            "r": state.r,
-            "airspeed_mps": state.airspeed_mps,
-            "groundspeed_mps": state.groundspeed_mps,
-            "throttle": state.throttle,
-        },
+        "aircraft": state.to_dict(),
     }
     if target is not None:
-        rec["target"] = {
-            "position_ne": target.position_ne,
-            "heading_rad": target.heading_rad,
-            "velocity_ne": target.velocity_ne,
-            "on_road": bool(getattr(target, "on_road", True)),
-        }
-    return _jsonable(rec)
+        rec["target"] = target.to_dict()
+    return rec
 
 
 class TruthWriter:

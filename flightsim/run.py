@@ -215,6 +215,9 @@ def _loop(args, sim, endpoint, frames, recorder, truth, truth_record, stop) -> d
             break
         new_frames = sim.tick()
         ticks += 1
+        if sim.crashed:
+            log.warning("the aircraft hit the ground at sim %.2f s: stopping", sim.time_s)
+            stop.stop = True
         endpoint.steer()
         endpoint.service()
         for fr in new_frames:
@@ -253,6 +256,7 @@ def _loop(args, sim, endpoint, frames, recorder, truth, truth_record, stop) -> d
         "ticks": ticks,
         "idle_fraction": sleep_s / wall if wall > 0 else 0.0,
         "late_resets": late_resets,
+        "crashed": bool(sim.crashed),
     }
 
 

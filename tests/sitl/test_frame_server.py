@@ -51,6 +51,7 @@ def test_every_client_gets_the_frames_in_order(encoding: str) -> None:
         images = [_image(i) for i in range(5)]
         for i, img in enumerate(images):
             server.publish(100 + i, 0.1 * i, img)
+        assert server.drain()
         for sock in (a, b):
             for i, img in enumerate(images):
                 h, got = read_frame(sock)
@@ -76,13 +77,40 @@ def test_slow_client_loses_frames_and_publish_never_blocks() -> None:
         n = 200  # 184 MB offered: far more than the socket buffers can hold
         for i in range(n):
             server.publish(i, i / 10.0, big)  # must return although nobody reads
+            assert server.drain()  # the encoder keeps up: what is lost, the client lost
         st = server.stats()
         assert st["published"] == n
+        assert st["dropped_encoder"] == 0
         assert st["dropped"] > n // 2
         # the client still reads whole, valid frames with increasing sequence numbers
         seqs = [read_frame(slow)[0].seq for _ in range(3)]
         assert seqs == sorted(seqs) and len(set(seqs)) == 3
         slow.close()
+    finally:
+        server.close()
+
+
+def test_encoder_never_blocks_publish_and_counts_what_it_skips() -> None:
+    server = FrameServer(0, encoding="jpeg", queue_len=2)
+    try:
+        c = _connect(server.port)
+        _wait_clients(server, 1)
+        big = _image(5, 480, 640)
+        for i in range(100):  # far faster than JPEG encoding
+            server.publish(i, i / 10.0, big)
+        assert server.drain()
+        st = server.stats()
+        assert st["dropped_encoder"] > 0
+        seqs = []
+        c.settimeout(2.0)
+        try:
+            while True:
+                seqs.append(read_frame(c)[0].seq)
+        except (TimeoutError, ConnectionError):
+            pass
+        assert seqs == sorted(seqs) and seqs[-1] == 99  # the newest frame always gets through
+        assert len(seqs) + st["dropped"] == 100
+        c.close()
     finally:
         server.close()
 
