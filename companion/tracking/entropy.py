@@ -244,9 +244,10 @@ class GridQuadrature:
     The support is the box around the particles whose posterior weight exceeds ``weight_floor``
     times the largest, padded by ``pad_sigmas`` motion sigmas (not by the particles' own spread,
     which means nothing when a few particles carry the weight). With the local scale
-    ``s = min(motion sigma, smallest posterior standard deviation)`` the spacing is
-    ``spacing[d-1] * s``, coarsened up to ``s`` when the grid would exceed ``max_nodes[d-1]``; if
-    even that does not fit, or ``loglik_fn`` is None, the result is ``boers``. For a Gaussian the
+    ``s = min(motion sigma, max(smallest posterior standard deviation, min_scale * motion sigma))``
+    the spacing is ``spacing[d-1] * s``, coarsened up to ``s`` when the grid would exceed
+    ``max_nodes[d-1]``; if even that does not fit, or ``loglik_fn`` is None, the result is
+    ``boers``. For a Gaussian the
     trapezoid error at spacing ``h`` is about ``exp(-2 pi^2 s^2 / h^2)`` (< 1e-8 at h = s), so the
     error left is that of (13) itself. With an isotropic-Gaussian-mixture motion model the 2-D
     mixture uses the separable kernel (``isotropic_mixture_log_density_grid``), still exact.
@@ -255,6 +256,7 @@ class GridQuadrature:
     spacing: tuple[float, float] = (0.25, 0.5)
     pad_sigmas: float = 3.0
     weight_floor: float = 1e-8
+    min_scale: float = 0.25
     max_nodes: tuple[int, int] = (4000, 4096)
 
     def axes(
@@ -268,7 +270,10 @@ class GridQuadrature:
         pts = predicted.positions[keep]
         d = post.dim
         eig = np.linalg.eigvalsh(np.atleast_2d(post.cov()))
-        s = min(motion.sigma(dt), math.sqrt(max(float(eig[0]), 0.0)))
+        sm = motion.sigma(dt)
+        # a degenerate set (a few particles carry the weight) says little about the width of (13):
+        # never resolve finer than a quarter of the motion sigma on its word
+        s = min(sm, max(math.sqrt(max(float(eig[0]), 0.0)), self.min_scale * sm))
         if not s > 0.0:
             return None
         pad = self.pad_sigmas * motion.sigma(dt)  # (13) spreads sigma beyond every old particle
