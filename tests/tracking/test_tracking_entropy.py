@@ -178,3 +178,29 @@ def test_weights_of_prev_are_used() -> None:
     # 12 sigma apart: H = H(N(0,1)) + H(Bernoulli(p))
     expect = 0.5 * math.log(2 * math.pi * math.e) + math.log(2)
     assert h_even == pytest.approx(expect, abs=1e-6)
+
+
+def test_quadrature_on_a_degenerate_set_is_still_eq13() -> None:
+    """Prior sample, observation in its tail (ESS ~ 2): the grid still covers (13) and matches a
+    brute-force 300 x 300 quadrature of (13) within 1e-4 nat (no fallback to boers)."""
+    rng = np.random.default_rng(19)
+    m = RandomWalk(3.0, dim=2)
+    prev = ParticleSet(math.sqrt(15.0) * rng.standard_normal((250, 2)))
+    x = m.sample(prev.positions, 1.0, rng)
+    z = np.array([9.5, -8.0])
+
+    def fn(p: np.ndarray) -> np.ndarray:
+        return -0.5 * np.sum((p - z) ** 2, axis=1) - math.log(2 * math.pi)
+
+    post = ParticleSet(x, fn(x))
+    assert post.ess() < 5
+    h = E.get_estimator("quadrature")(prev, ParticleSet(x), fn(x), m, 1.0, fn)
+    t = np.linspace(-5.0, 25.0, 300), np.linspace(-23.0, 7.0, 300)
+    g0, g1 = np.meshgrid(*t, indexing="ij")
+    nodes = np.stack([g0.ravel(), g1.ravel()], axis=1)
+    lf = fn(nodes) + m.mixture_log_density(nodes, prev.positions, prev.log_weights, 1.0, "exact")
+    f = np.exp(lf - lf.max())
+    cell = (t[0][1] - t[0][0]) * (t[1][1] - t[1][0])
+    ref = -np.sum(f * (lf - lf.max())) / f.sum() + math.log(f.sum() * cell)
+    assert h == pytest.approx(ref, abs=1e-4)
+    assert abs(h - E.boers(prev, ParticleSet(x), fn(x), m, 1.0)) > 1e-3
