@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from camera.config import UserError
+from camera.config import UserError, in_file
 from flightsim.autopilot import GUIDED, MODE_NAMES, RTL
 from flightsim.jsbsim_vehicle import STALL_ALPHA_RAD, STALL_SPEED_MPS
 from flightsim.scenario import Scenario, load_scenario
@@ -103,7 +103,8 @@ def cmd_check(args: argparse.Namespace) -> int:
     sc = load_scenario(args.scenario)
     from flightsim.jsbsim_vehicle import JSBSimVehicle
 
-    JSBSimVehicle(sc.aircraft.model, sc.home, sc.rates.jsbsim_hz)
+    vehicle = JSBSimVehicle(sc.aircraft.model, sc.home, sc.rates.jsbsim_hz)
+    in_file(sc.path, lambda: vehicle.reset(sc.initial, sc.wind, sc.seed))  # trims the start
     print(
         f"ok: {sc.path} ({sc.name}): aircraft {sc.aircraft.model}, {sc.duration_s:g} s, "
         f"seed {sc.seed}, {len(sc.roads)} road(s), target {sc.target.motion}, "

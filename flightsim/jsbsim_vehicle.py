@@ -274,5 +274,12 @@ class JSBSimVehicle:
             x = x + np.clip(step, -0.2, 0.2)
             x[1] = np.clip(x[1], -1.0, 1.0)
             x[2] = np.clip(x[2], 0.0, 1.0)
+        f = self._residual(x)
+        if np.max(np.abs(f)) > 0.05 or x[0] > STALL_ALPHA_RAD:
+            raise ConfigError(
+                f"key 'initial.airspeed_mps': aircraft {self.aircraft!r} cannot fly level at "
+                f"{initial.airspeed_mps:g} m/s (trim: alpha {math.degrees(x[0]):.1f} deg, "
+                f"elevator {x[1]:.2f}, throttle {x[2]:.2f})"
+            )
         self.fdm["ic/alpha-rad"] = float(x[0])
         return Controls(0.0, float(x[1]), 0.0, float(x[2]))

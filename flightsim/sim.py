@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from camera.config import UserError
+from camera.config import UserError, in_file
 from camera.geometry import Pose
 from flightsim.autopilot import AttitudeTarget, Autopilot
 from flightsim.jsbsim_vehicle import JSBSimVehicle
@@ -98,7 +98,10 @@ class Simulation:
         self._next_frame = 0
         self._state: VehicleState | None = None
         self.crashed = False
-        self.reset()
+        if scenario.path is not None:
+            in_file(scenario.path, self.reset)
+        else:
+            self.reset()
 
     # ---- Gymnasium-style API ------------------------------------------------------------------
     def reset(self, seed: int | None = None) -> StepResult:

@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from camera.config import ConfigError
 from camera.geodesy import Home
 from flightsim.autopilot import GUIDED, STABILIZE, Autopilot
 from flightsim.jsbsim_vehicle import STALL_ALPHA_RAD, JSBSimVehicle
@@ -114,8 +115,6 @@ def test_aircraft_stalls_well_below_cruise():
             s = v.advance(trim, 0.02)
         assert abs(s.altitude_m - 150.0) < 0.5 and abs(s.airspeed_mps - speed) < 0.3
         assert s.alpha_rad < STALL_ALPHA_RAD
-    s = v.reset(InitialState(airspeed_mps=10.5), Wind())  # below the stall: cannot stay level
-    trim = v.trim_controls()
-    for _ in range(250):
-        s = v.advance(trim, 0.02)
-    assert abs(s.altitude_m - 150.0) > 3.0 or abs(s.airspeed_mps - 10.5) > 1.0
+    for speed in (10.5, 35.0):  # below the stall / above the top speed: no level trim
+        with pytest.raises(ConfigError, match=r"initial\.airspeed_mps': .* cannot fly level"):
+            v.reset(InitialState(airspeed_mps=speed), Wind())
