@@ -228,8 +228,10 @@ def run_one(
     fidelity: str = "paper",
     duration_s: float | None = None,
     snapshot_steps: tuple[int, ...] = (),
+    road_prior: bool = False,
 ) -> tuple[RunLog, dict[str, Any]]:
-    """One seeded run of one controller; returns the step log and its metrics."""
+    """One seeded run of one controller; returns the step log and its metrics. ``road_prior``:
+    the prior box restricted to the road corridor (the scenario's target is a road vehicle)."""
     from flightsim.sim import Simulation
 
     scenario = _scenario_for(spec.scenario, fidelity, duration_s)
@@ -254,7 +256,9 @@ def run_one(
         centre = np.asarray(scenario.target.start_ne, float) + prior_rng.uniform(-half, half)
     else:
         centre = np.zeros(2)
-    prior = prior_rng.uniform(centre - half, centre + half, (n_particles, 2))
+    prior = sample_prior(
+        prior_rng, centre, half, n_particles, scenario.roads if road_prior else None
+    )
     pf = ParticleFilter.from_prior(motion, np.random.default_rng(pf_ss), prior)
     plan_rng = np.random.default_rng(plan_ss)
     platform = CoordinatedTurn(U_MAX)
@@ -341,6 +345,29 @@ def run_one(
     return log, run_metrics(log, spec.cost_horizon_steps, dt)
 
 
+def sample_prior(
+    rng: np.random.Generator,
+    centre: np.ndarray,
+    half: np.ndarray,
+    n: int,
+    roads: Any = None,
+) -> np.ndarray:
+    """``n`` points uniform in the box ``centre +/- half``; with ``roads`` only those within the
+    network's capture distance of a road (rejection sampling)."""
+    if roads is None or len(roads) == 0:
+        return rng.uniform(centre - half, centre + half, (n, 2))
+    out: list[np.ndarray] = []
+    got = 0
+    for _ in range(1000):
+        p = rng.uniform(centre - half, centre + half, (4 * n, 2))
+        p = p[roads.nearest(p)[0] <= roads.capture_m]
+        out.append(p)
+        got += len(p)
+        if got >= n:
+            return np.vstack(out)[:n]
+    raise UserError("the prior box does not meet the road network")
+
+
 def _proportional_sequence(
     state: PlatformState,
     prop: ProportionalController,
@@ -398,6 +425,7 @@ def run_experiment(
     fidelity: str = "paper",
     duration_s: float | None = None,
     on_step: Any = None,
+    road_prior: bool = False,
 ) -> tuple[dict[str, Any], dict[str, list[RunLog]]]:
     """Every controller on every seed (paired: same seeds); the issue's JSON and the logs."""
     logs: dict[str, list[RunLog]] = {}
@@ -413,6 +441,7 @@ def run_experiment(
                 fidelity=fidelity,
                 duration_s=duration_s,
                 snapshot_steps=SNAPSHOTS.get(spec.name, ()) if i == 0 else (),
+                road_prior=road_prior,
             )
             if on_step is not None:
                 for k in range(len(log.time_s)):
@@ -603,6 +632,7 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
             fidelity=fidelity,
             duration_s=args.duration_s,
             on_step=on_step,
+            road_prior=args.prior == "road",
         )
     finally:
         if log_fh is not None:
@@ -625,6 +655,7 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
                 "mode": args.mode,
                 "tie_break": args.tie_break,
                 "duration_s": args.duration_s,
+                "prior": args.prior,
                 "controllers": [
                     {
                         "name": c.name,
@@ -664,6 +695,16 @@ def _register(name: str, help_text: str) -> Any:
         p.add_argument(
             "--duration-s", type=float, default=None, help="override the scenario duration"
         )
+        if name != "sim3":
+            p.add_argument(
+                "--prior",
+                choices=("box", "road"),
+                default="box",
+                help="box: uniform over the 300 m x 200 m rectangle; road: the same rectangle "
+                "restricted to the road corridor (the target is a road vehicle)",
+            )
+        else:
+            p.set_defaults(prior="box")
         if name == "sim4":
             p.add_argument(
                 "--fidelity",
