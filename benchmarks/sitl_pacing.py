@@ -8,12 +8,13 @@ is really exercised (the client reads whole messages without decoding them: its 
 simulator's). Keys written:
 - ``runs``: one row per K: ``speedup`` asked, ``achieved_speedup`` (sim time / wall time over the
   whole run, from the run's summary.json), ``achieved_speedup_after_warmup`` (from 2 s of sim time
-  on: the first renders generate ground tiles), ``frames_received`` by the client,
+  on: the first renders generate ground tiles; it includes catching up the warm-up lag, so it
+  can exceed K), ``frames_received`` by the client,
   ``frames_dropped`` by the server, ``idle_fraction`` (time the loop slept), ``late_resets``.
 - ``k1_error``: |achieved / 1 - 1| at K = 1 (the issue asks <= 1 %).
 - ``k10_achieved``: achieved speedup at K = 10 with video (the issue asks >= 10).
-- ``highest_k_keeping_pace``: the largest K tried (10, then up in steps) whose achieved speedup
-  after warm-up stays within 1 % of K while streaming video.
+- ``highest_k_keeping_pace``: the largest K tried (10, then up in steps of 2) whose whole-run
+  achieved speedup is within 1 % of K while streaming video.
 - ``loadavg``: os.getloadavg() before and after (the machine is shared).
 """
 
@@ -126,11 +127,10 @@ def main() -> int:
         while k <= args.k_max:
             r = run_once(args.scenario, k, max(60.0, 6.0 * k), Path(tmp) / f"k{k:g}")
             runs.append(r)
-            steady = r["achieved_speedup_after_warmup"] or 0.0
-            if steady < 0.99 * k:
+            if r["achieved_speedup"] < 0.99 * k:
                 break
             best = k
-            k += 5.0
+            k += 2.0
     k1 = runs[0]["achieved_speedup_after_warmup"] or runs[0]["achieved_speedup"]
     result = {
         "runs": runs,

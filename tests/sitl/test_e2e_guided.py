@@ -94,15 +94,14 @@ def test_guided_attitude_loop_like_arduplane(sitl, tmp_path: Path) -> None:
 
         # Stream roll -20 deg at 5 Hz for 12 s; the reported roll settles to -20 +- 2 deg.
         samples = []
-        last_sent_ms = 0
         for _ in range(60):
+            last_sent_ms = samples[-1][0] if samples else 0  # sim time at the send (+ latency)
             conn.mav.set_attitude_target_send(0, 1, 1, ROLL_ONLY_MASK, q, 0, 0, 0, 0.5)
             deadline = time.monotonic() + 0.2
             while time.monotonic() < deadline:
                 m = conn.recv_match(type="ATTITUDE", blocking=True, timeout=0.05)
                 if m is not None:
                     samples.append((m.time_boot_ms, m.roll))
-                    last_sent_ms = m.time_boot_ms
         t = np.array([s[0] for s in samples])
         roll = np.degrees([s[1] for s in samples])
         settled = roll[t >= t[-1] - 4000]
@@ -115,6 +114,8 @@ def test_guided_attitude_loop_like_arduplane(sitl, tmp_path: Path) -> None:
         _attitude_until(conn, last_sent_ms + 10000, after)
         t = np.array([s[0] for s in after]) - last_sent_ms
         roll = np.degrees([s[1] for s in after])
+        marks = {ms: round(float(np.interp(ms, t, roll)), 1) for ms in (2900, 3100, 3300, 3500)}
+        print(f"roll after the last target (ms: deg): {marks}")
         assert np.all(np.abs(roll[t <= 2500] + 20.0) <= 3.0)  # still obeyed before the timeout
         assert roll[(t > 3400) & (t <= 3500)].max() > -15.0  # leaving the bank by 3.5 s
         assert np.all(roll[t >= 6000] > 5.0)  # clockwise loiter (ArduPlane's default direction)
