@@ -8,7 +8,8 @@ for a mode. States:
 - ``pre_stream``: (PX4) setpoints stream for ``profile.pre_stream_s`` before the mode switch.
 - ``switching``: the engage mode was asked for (again every ``retry_s``) and setpoints stream.
 - ``engaged``: the autopilot is in the engage mode; setpoints stream.
-- ``released``: the pilot (or a failsafe) changed mode while engaged: stop, never fight.
+- ``released``: the pilot (or a failsafe) changed mode while engaged, or to a third mode while
+  the switch was pending: stop, never fight.
 - ``link_lost``: the autopilot went silent: stop commanding at once. When the link is back the
   state stays ``link_lost`` (commanding nothing) until ``request_engage`` is called again.
 """
@@ -42,6 +43,7 @@ class Engagement:
         self._last_request = -1e9
         self._tries = 0
         self._pending = engage
+        self._mode_before: int | None = None
         self.history: list[tuple[float, str]] = []
 
     def _enter(self, now: float, state: str) -> None:
@@ -74,6 +76,11 @@ class Engagement:
             else:
                 self._enter(now, "switching")
                 self._last_request = -1e9
+            self._mode_before = custom_mode
+        if self.state in ("pre_stream", "switching") and custom_mode != self._mode_before:
+            if not self.profile.is_engaged_mode(custom_mode):
+                self._enter(now, "released")  # someone else chose a mode meanwhile
+                return Decision(False)
         if self.state == "pre_stream":
             if now - self._since >= self.profile.pre_stream_s:
                 self._enter(now, "switching")

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
 from collections import Counter
@@ -19,6 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 (signing, messages above id 255)
 from pymavlink import mavutil
 
 from camera.config import UserError

@@ -60,3 +60,11 @@ def test_gives_up_when_mode_is_refused():
     e = Engagement(ARDUPILOT, engage=True, max_tries=3)
     asked = sum(e.update(0.5 * k, True, LOITER).mode_request is not None for k in range(20))
     assert asked == 3 and e.state == "advisory"
+
+
+def test_pilot_mode_change_during_the_switch_is_respected():
+    e = Engagement(ARDUPILOT, engage=True)
+    assert e.update(0.0, True, LOITER).mode_request == (1, GUIDED, 0)
+    assert not e.update(0.5, True, FBWA).send_setpoint  # the pilot chose FBWA meanwhile
+    assert e.state == "released"
+    assert all(e.update(1 + k, True, FBWA).mode_request is None for k in range(5))

@@ -1,0 +1,189 @@
+"""`companion run` against a scripted autopilot peer: PX4 offboard sequence, advisory mode,
+release on a pilot's mode change, heartbeat loss and re-engagement."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from tests.link.fake_autopilot import PX4_HOLD, PX4_OFFBOARD, FakeAutopilot
+
+ROOT = Path(__file__).resolve().parents[2]
+ARDUPILOT, PX4 = 3, 12
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory) -> Path:
+    """A short grass-coloured video file (OpenCV source, stamped on arrival)."""
+    path = tmp_path_factory.mktemp("video") / "ground.avi"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (640, 480))
+    rng = np.random.default_rng(0)
+    for _ in range(400):
+        img = np.full((480, 640, 3), (40, 120, 60), np.uint8)
+        img += rng.integers(0, 10, img.shape, dtype=np.uint8)
+        w.write(img)
+    w.release()
+    return path
+
+
+class Companion:
+    def __init__(self, port: int, video: Path, out: Path, *extra: str) -> None:
+        self.out = out
+        self.log = (out.parent / f"{out.name}.log").open("w")
+        cmd = [
+            sys.executable,
+            "-m",
+            "companion",
+            "run",
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--video",
+            str(video),
+            "--out",
+            str(out),
+            "--no-overlay",
+            *extra,
+        ]
+        self.proc = subprocess.Popen(
+            cmd, cwd=ROOT, stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+        )
+
+    def stop(self) -> dict:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+        self.log.close()
+        text = (self.out.parent / f"{self.out.name}.log").read_text()
+        assert self.proc.returncode == 0, text
+        return json.loads((self.out / "summary.json").read_text())
+
+
+def _rate(times: list[float]) -> float:
+    return (len(times) - 1) / (times[-1] - times[0]) if len(times) > 1 else 0.0
+
+
+def _wait(cond, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_px4_streams_setpoints_before_and_after_offboard(tmp_path, video):
+    port = _free_udp_port()
+    ap = FakeAutopilot(port, PX4, PX4_HOLD)
+    comp = Companion(port, video, tmp_path / "px4", "--engage")
+    try:
+        assert _wait(lambda: ap.custom_mode == PX4_OFFBOARD, 25), ap.received[-20:]
+        time.sleep(3.0)
+    finally:
+        summary = comp.stop()
+        ap.close()
+    assert summary["autopilot_profile"] == "px4"
+    switch_t = next(t for t, p in ap.mode_commands if int(p[1]) == 6)
+    before = [t for t, m in ap.setpoints if t < switch_t]
+    after = [t for t, m in ap.setpoints if m == PX4_OFFBOARD]
+    assert before and switch_t - before[0] >= 1.0  # streamed > 1 s before asking OFFBOARD
+    assert _rate(before) >= 2.0 and _rate(after) >= 2.0
+    assert max(np.diff(after)) < 0.5  # never a gap that would drop PX4 out of offboard
+    # on exit it hands back to HOLD (AUTO.LOITER)
+    last = ap.mode_commands[-1][1]
+    assert (int(last[1]), int(last[2])) == (4, 3)
+
+
+def test_advisory_mode_sends_no_setpoint(tmp_path, video):
+    port = _free_udp_port()
+    ap = FakeAutopilot(port, ARDUPILOT, 12)
+    comp = Companion(port, video, tmp_path / "advisory")
+    try:
+        assert _wait(
+            lambda: (
+                (comp.out / "steps.jsonl").is_file()
+                and (comp.out / "steps.jsonl").stat().st_size > 2000
+            ),
+            25,
+        )
+        time.sleep(2.0)
+    finally:
+        summary = comp.stop()
+        ap.close()
+    assert "SET_ATTITUDE_TARGET" not in ap.received
+    assert ap.mode_commands == [] and ap.custom_mode == 12
+    assert summary["setpoints_sent"] == 0 and summary["frames_processed"] > 5
+    assert "HEARTBEAT" in ap.received  # the companion is on the link all the same
+
+
+def test_release_on_pilot_mode_change(tmp_path, video):
+    port = _free_udp_port()
+    ap = FakeAutopilot(port, ARDUPILOT, 12)
+    comp = Companion(port, video, tmp_path / "release", "--engage")
+    try:
+        assert _wait(lambda: ap.custom_mode == 15 and len(ap.setpoints) > 10, 25)
+        ap.custom_mode = 5  # the pilot takes over in FBWA
+        changed = time.monotonic()
+        time.sleep(3.5)
+    finally:
+        summary = comp.stop()
+        ap.close()
+    late = [t for t, _ in ap.setpoints if t > changed + 2.0]
+    assert late == []  # stopped streaming (the heartbeat carrying the change comes at 1 Hz)
+    assert all(t < changed for t, _ in ap.mode_commands)  # never fought back, no LOITER on exit
+    assert "released" in [s for _, s in summary["engagement_history"]]
+
+
+def test_heartbeat_loss_stops_commanding_and_waits_to_be_told(tmp_path, video):
+    port = _free_udp_port()
+    ap = FakeAutopilot(port, ARDUPILOT, 12)
+    comp = Companion(port, video, tmp_path / "loss", "--engage")
+    try:
+        assert _wait(lambda: ap.custom_mode == 15 and len(ap.setpoints) > 10, 25)
+        time.sleep(2.5)  # the GUIDED heartbeat has arrived: engaged
+        ap.mute = True  # the autopilot goes quiet
+        lost = time.monotonic()
+        time.sleep(2.0)
+        stopped = [t for t, _ in ap.setpoints if t > lost + 1.0]
+        n_frames_lost = sum(1 for _ in (comp.out / "steps.jsonl").open())
+        ap.mute = False
+        back = time.monotonic()
+        time.sleep(3.0)
+        quiet_after_back = [t for t, _ in ap.setpoints if back < t]
+        comp.proc.send_signal(signal.SIGUSR1)  # told to engage again
+        assert _wait(lambda: any(t > back + 3.0 for t, _ in ap.setpoints), 10)
+    finally:
+        summary = comp.stop()
+        ap.close()
+    assert stopped == []  # stopped commanding within 1 s of the silence
+    assert quiet_after_back == []  # link back, but no commanding until told
+    states = [s for _, s in summary["engagement_history"]]
+    assert "link_lost" in states and states[-1] == "advisory"
+    assert states.index("engaged") < states.index("link_lost")
+    assert states[states.index("link_lost") + 1] == "engaged"  # only after SIGUSR1
+    # estimating went on by prediction: frames kept being logged while the link was down
+    assert n_frames_lost > 0 and summary["frames_processed"] > 0
+    loss = [
+        r
+        for r in map(json.loads, (comp.out / "steps.jsonl").open())
+        if r["kind"] == "frame" and r["engagement"] == "link_lost"
+    ]
+    assert loss  # frames kept being processed (prediction + updates) while the link was down
