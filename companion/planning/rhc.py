@@ -325,7 +325,8 @@ class RecedingHorizonPlanner:
             used, inv = np.unique(parents, return_inverse=True)
             inv = inv.reshape(parents.shape)
             log_mix = self._mixture(x, x_prev, cols[:, used], dt)  # (N, U)
-            new_cols, new_logf, keys = [], [], {}
+            new_cols, new_logf = [], []
+            n_new = 0
             new_uid = np.empty(parents.shape, int)
             for g, ci in enumerate(rep):
                 pose = Pose(
@@ -344,19 +345,23 @@ class RecedingHorizonPlanner:
                 ll = sensor.log_likelihood_many(pred, z)  # (S, N)
                 empty = np.isnan(z[:, 0])
                 det_g = ~empty
-                for s in range(s_n):
-                    key = (int(parents[g, s]), -1 if empty[s] else s)
+                fresh, keys = [], {}  # same pose: same parent + nothing seen = same column
+                for s_i in range(s_n):
+                    key = (int(parents[g, s_i]), -1 if empty[s_i] else s_i)
                     j = keys.get(key)
                     if j is None:
-                        j = keys[key] = len(new_cols)
-                        new_cols.append(plw[:, s] + ll[s])
-                        new_logf.append(ll[s] + log_mix[:, inv[g, s]])
-                    new_uid[g, s] = j
+                        j = keys[key] = n_new
+                        n_new += 1
+                        fresh.append(s_i)
+                    new_uid[g, s_i] = j
+                if fresh:
+                    new_cols.append(plw[:, fresh] + ll[fresh].T)
+                    new_logf.append(ll[fresh].T + log_mix[:, inv[g, fresh]])
                 members = gid == g
                 det[members] |= det_g[None, :]
-            h = entropy_columns(tri, np.stack(new_logf, axis=1))
+            h = entropy_columns(tri, np.hstack(new_logf))
             ent[:, :, k] = h[new_uid[gid]]
-            cols = np.stack(new_cols, axis=1)
+            cols = np.hstack(new_cols)
             cols = cols - _log_sum_exp_cols(cols)[None, :]
             uid = new_uid
             parent_gid = gid
@@ -376,8 +381,9 @@ class RecedingHorizonPlanner:
         shift = np.max(log_w, axis=0)
         wcomp = np.exp(log_w[parent] - shift[None, :]) * np.exp(clw)[:, None]  # (K, U)
         reach = TRUNCATE_SIGMAS * math.sqrt(var)
-        ext = np.ptp(np.vstack([x, means]), axis=0)
-        sparse = float(np.prod(ext + reach)) > SPARSE_AREA_FACTOR * math.pi * reach * reach
+        # expected share of pairs within reach ~ (kernel disc) / (cloud box): sparse when small
+        box = float(np.prod(np.ptp(x, axis=0)))
+        sparse = box > SPARSE_AREA_FACTOR * math.pi * reach * reach
         if sparse:
             pairs = cKDTree(x).sparse_distance_matrix(cKDTree(means), reach, output_type="ndarray")
             kern = coo_matrix(

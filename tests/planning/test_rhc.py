@@ -168,3 +168,21 @@ def test_batched_entropy_equals_tracking_piecewise_linear(detected):
     log_f = log_f_at(x, ParticleSet(x_old, lw), MOTION, 1.0, ll)  # as the estimator does
     got = entropy_columns(triangulate(x, MOTION.radius(1.0)), log_f)[0]
     assert got == pytest.approx(ref, abs=1e-9)
+
+
+def test_fast_batch_equals_each_candidate_alone():
+    """Batching and column sharing are exact: with the same random numbers every candidate's
+    sampled costs equal those of evaluating it on its own (branching [u1 u1 u2 u2] candidates)."""
+    rng = np.random.default_rng(9)
+    pts = rng.normal([50.0, 10.0], [10.0, 10.0], (200, 2))
+    lw = rng.normal(0.0, 0.3, 200)
+    controls = candidate_controls(0.2, 3, 2, 4)
+    planner = RecedingHorizonPlanner(
+        CoordinatedTurn(0.2), MOTION, SENSOR, RhcConfig(n_u=3, n_c=2, horizon_steps=4, dt_s=0.5)
+    )
+    batch = planner.evaluate(STATE, pts, lw, controls, np.random.default_rng(11), 12)
+    assert batch.detected.any() and not batch.detected.all()
+    for c in range(len(controls)):
+        alone = planner.evaluate(STATE, pts, lw, controls[c : c + 1], np.random.default_rng(11), 12)
+        assert np.allclose(alone.step_entropy[0], batch.step_entropy[c], atol=1e-5)
+        assert np.array_equal(alone.detected[0], batch.detected[c])
