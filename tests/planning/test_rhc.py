@@ -131,8 +131,11 @@ def test_plan_reports_statistics_and_prefers_keeping_target_in_view():
     assert plan.controls.shape == (25, 6) and plan.cost_mean.shape == (25,)
     assert np.all(plan.cost_bound >= 0) and np.all((plan.p_detect >= 0) & (plan.p_detect <= 1))
     assert plan.best == int(np.argmin(plan.cost_mean))
-    assert plan.u > 0.0  # turns toward the target
-    assert plan.p_detect[plan.best] > plan.p_detect.min()
+    # flying straight on never sees the target; the plan swings the footprint onto it
+    straight = int(np.flatnonzero(np.all(plan.controls == 0.0, axis=1))[0])
+    assert plan.p_detect[straight] == 0.0
+    assert plan.p_detect[plan.best] >= 0.5
+    assert plan.cost_mean[plan.best] + plan.cost_bound[plan.best] < plan.cost_mean[straight]
     again = planner.plan(STATE, pts, np.zeros(300), np.random.default_rng(5))
     assert np.array_equal(again.cost_mean, plan.cost_mean)  # same seed, same result
 
