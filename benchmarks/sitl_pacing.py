@@ -2,10 +2,10 @@
 
 Usage: ``python benchmarks/sitl_pacing.py --json PATH [--scenario demo] [--k-max 40]``.
 
-Each run is a fresh `flightsim run` (JSBSim vehicle, rendered camera) with a MAVLink UDP link and
-the frame stream; a client thread reads every frame (JPEG, 10 fps of sim time) so the video path
-is really exercised (the client reads whole messages without decoding them: its CPU is not the
-simulator's). Keys written:
+Each run is a fresh `flightsim run` (JSBSim vehicle, rendered camera; 30 s of sim time at K = 1,
+20 s of wall time at the higher K) with a MAVLink UDP link and the frame stream; a client thread
+reads every frame (JPEG, 10 fps of sim time) so the video path is really exercised (whole
+messages, not decoded: the client's CPU is not the simulator's). Keys written:
 - ``runs``: one row per K: ``speedup`` asked, ``achieved_speedup`` (sim time / wall time over the
   whole run, from the run's summary.json), ``achieved_speedup_after_warmup`` (from 2 s of sim time
   on: the first renders generate ground tiles; it includes catching up the warm-up lag, so it
@@ -125,7 +125,7 @@ def main() -> int:
         runs.append(run_once(args.scenario, 1.0, 30.0, Path(tmp) / "k1"))
         k, best = 10.0, None
         while k <= args.k_max:
-            r = run_once(args.scenario, k, max(60.0, 6.0 * k), Path(tmp) / f"k{k:g}")
+            r = run_once(args.scenario, k, 20.0 * k, Path(tmp) / f"k{k:g}")  # 20 s of wall time
             runs.append(r)
             if r["achieved_speedup"] < 0.99 * k:
                 break
