@@ -19,12 +19,13 @@ Estimators (``ESTIMATORS``):
 - ``kde``: weighted Gaussian kernel density (Silverman bandwidth), resubstitution entropy.
 - ``quadrature`` (default): (13) evaluated exactly on a uniform grid over the posterior's support,
   trapezoid rule (spectrally accurate for smooth densities); where such a grid does not fit the node
-  budget (spread or far-apart multi-modal clouds) or no ``loglik_fn`` is given it falls back to
-  ``boers``.
+  budget (spread or far-apart multi-modal clouds) Gauss-Hermite cubature of each mixture component;
+  without ``loglik_fn`` it is ``boers``.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -34,6 +35,7 @@ import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
 from companion.tracking.motion import (
+    EXP_CLIP,
     MotionModel,
     isotropic_mixture_log_density,
     isotropic_mixture_log_density_grid,
@@ -236,21 +238,100 @@ class KernelDensity:
         return float(-np.sum(w * logp))
 
 
+@functools.lru_cache(maxsize=8)
+def _hermite_nodes(order: int, d: int) -> tuple[np.ndarray, np.ndarray]:
+    """Tensor Gauss-Hermite nodes for N(0, I_d) ``(order^d, d)`` and their log-weights."""
+    g, gw = np.polynomial.hermite_e.hermegauss(order)
+    mesh = np.meshgrid(*([g] * d), indexing="ij")
+    wmesh = np.meshgrid(*([gw / gw.sum()] * d), indexing="ij")
+    nodes = np.stack([m.ravel() for m in mesh], axis=1)
+    log_w = np.log(np.prod(np.stack([m.ravel() for m in wmesh], axis=1), axis=1))
+    nodes.setflags(write=False)
+    log_w.setflags(write=False)
+    return nodes, log_w
+
+
+def component_cubature(
+    prev: ParticleSet,
+    motion: MotionModel,
+    dt: float,
+    loglik_fn: LogLikFn,
+    order: int = 3,
+    nsigma: float = 4.0,
+    max_terms: int = 400_000,
+) -> float | None:
+    """Entropy of (13) by Gauss-Hermite cubature of each mixture component: with components
+    ``w_j N(m_j, s^2 I)`` of the motion model (``motion.components``),
+
+        C = sum_j w_j sum_s o_s L(x_js),
+        H = log C - sum_j sum_s (w_j o_s L(x_js) / C) log f(x_js),
+
+    ``x_js = m_j + s u_s`` the ``order^d`` tensor Gauss-Hermite nodes ``u_s`` (degree 2 order - 1)
+    and ``log f = log L + log sum_k w_k N(x; m_k, s^2 I)`` summed exactly over the components
+    within ``nsigma`` sigma of each node (pairs from a KD-tree on the means). It is the
+    Monte-Carlo-free counterpart of ``boers`` (the predicted particles are random draws from the
+    same components) and cheap when components are spread out. None when the motion model has no
+    ``components`` or the pair count would exceed ``max_terms``.
+    """
+    components = getattr(motion, "components", None)
+    if components is None:
+        return None
+    means, clw, parent = components(prev.positions, dt)
+    with np.errstate(invalid="ignore"):
+        clw = clw + normalize_log_weights(prev.log_weights)[parent]
+    keep = clw > np.max(clw) - 40.0  # weights below exp(-40) of the largest are dropped
+    means, clw = means[keep], clw[keep]
+    k, d = means.shape
+    sigma = motion.sigma(dt)
+    var = sigma * sigma
+    unit, log_om = _hermite_nodes(order, d)
+    offs = sigma * unit  # (S, d)
+    reach = nsigma * sigma + float(np.max(np.linalg.norm(offs, axis=1)))
+    pairs = cKDTree(means).query_pairs(reach, output_type="ndarray")
+    if (k + 2 * len(pairs)) * len(offs) > max_terms:
+        return None
+    idx = np.arange(k)
+    src = np.concatenate([idx, pairs[:, 0], pairs[:, 1]])
+    dst = np.concatenate([idx, pairs[:, 1], pairs[:, 0]])
+    d2 = np.sum(((means[dst] - means[src])[:, None, :] + offs[None, :, :]) ** 2, axis=2)
+    shift = float(np.max(clw))
+    arg = np.maximum((clw[src] - shift)[:, None] - (0.5 / var) * d2, EXP_CLIP)
+    arg = np.where(d2 <= (nsigma * sigma) ** 2, arg, -np.inf)  # the 4-sigma truncation
+    flat = (dst[:, None] * len(offs) + np.arange(len(offs))[None, :]).ravel()
+    q = np.bincount(flat, weights=np.exp(arg).ravel(), minlength=k * len(offs))
+    with np.errstate(divide="ignore"):
+        log_q = np.log(q) + shift - 0.5 * d * math.log(2.0 * math.pi * var)
+    nodes = (means[:, None, :] + offs[None, :, :]).reshape(-1, d)
+    ll = np.asarray(loglik_fn(nodes), float)
+    with np.errstate(invalid="ignore"):
+        a = (clw[:, None] + log_om[None, :]).ravel() + ll
+    a = np.where(np.isnan(a), -np.inf, a)
+    log_c = log_sum_exp(a)
+    if not np.isfinite(log_c):
+        return None
+    w = np.exp(a - log_c)
+    use = w > 0
+    return float(log_c - np.sum(w[use] * (ll[use] + log_q[use])))
+
+
 @dataclass(frozen=True)
 class GridQuadrature:
     """Eq. (13) evaluated exactly (mixture sum and ``loglik_fn``) on a uniform grid covering the
-    posterior's support, integrated by the trapezoid rule.
+    posterior's support, integrated by the trapezoid rule; where no such grid fits, Gauss-Hermite
+    cubature of each mixture component (``component_cubature``).
 
     The support is the box around the particles whose posterior weight exceeds ``weight_floor``
     times the largest, padded by ``pad_sigmas`` motion sigmas (not by the particles' own spread,
     which means nothing when a few particles carry the weight). With the local scale
     ``s = min(motion sigma, max(smallest posterior standard deviation, min_scale * motion sigma))``
     the spacing is ``spacing[d-1] * s``, coarsened up to ``s`` when the grid would exceed
-    ``max_nodes[d-1]``; if even that does not fit, or ``loglik_fn`` is None, the result is
-    ``boers``. For a Gaussian the
-    trapezoid error at spacing ``h`` is about ``exp(-2 pi^2 s^2 / h^2)`` (< 1e-8 at h = s), so the
-    error left is that of (13) itself. With an isotropic-Gaussian-mixture motion model the 2-D
-    mixture uses the separable kernel (``isotropic_mixture_log_density_grid``), still exact.
+    ``max_nodes[d-1]``. For a Gaussian the trapezoid error at spacing ``h`` is about
+    ``exp(-2 pi^2 s^2 / h^2)`` (< 1e-8 at h = s), so the error left is that of (13) itself. With
+    an isotropic-Gaussian-mixture motion model the 2-D mixture uses the separable kernel
+    (``isotropic_mixture_log_density_grid``), still exact. A spread cloud (search: a uniform
+    prior thinned by no-detections) gets no grid: ``component_cubature`` (degree 5) then costs
+    ~9 mixture evaluations per particle over its few neighbours. Without ``loglik_fn``, or when
+    neither fits, the result is ``boers``.
     """
 
     spacing: tuple[float, float] = (0.25, 0.5)
@@ -300,7 +381,8 @@ class GridQuadrature:
             return boers(prev, predicted, loglik, motion, dt)
         axes = self.axes(predicted, loglik, motion, dt)
         if axes is None:
-            return boers(prev, predicted, loglik, motion, dt)
+            h = component_cubature(prev, motion, dt, loglik_fn)
+            return boers(prev, predicted, loglik, motion, dt) if h is None else h
         mesh = np.meshgrid(*axes, indexing="ij")
         nodes = np.stack([m.ravel() for m in mesh], axis=1)
         lw_prev = normalize_log_weights(prev.log_weights)

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 import pytest
-from tracking_cases import gaussian_case, two_mode_case, uniform_rect_case
+from tracking_cases import gaussian_case, spread_case, two_mode_case, uniform_rect_case
 
 from companion.tracking import entropy as E
 from companion.tracking.motion import RandomWalk
@@ -204,3 +204,21 @@ def test_quadrature_on_a_degenerate_set_is_still_eq13() -> None:
     ref = -np.sum(f * (lf - lf.max())) / f.sum() + math.log(f.sum() * cell)
     assert h == pytest.approx(ref, abs=1e-4)
     assert abs(h - E.boers(prev, ParticleSet(x), fn(x), m, 1.0)) > 1e-3
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_quadrature_on_a_spread_search_cloud(seed: int) -> None:
+    """No grid fits a uniform search cloud; the component cubature is then within 0.02 nat of a
+    brute-force quadrature of (13) (measured: 0.002-0.006) and closer than boers (0.03-0.15)."""
+    pf, truth = spread_case(300, seed)
+    assert E.GridQuadrature().axes(pf.predicted, pf.last_loglik, pf.motion, 1.0) is None
+    h = pf.entropy("quadrature")
+    assert abs(h - truth) < 0.02
+    assert abs(h - truth) < abs(pf.entropy("boers") - truth)
+
+
+def test_component_cubature_is_exact_for_separated_modes() -> None:
+    for dim in (1, 2):
+        c = two_mode_case(dim, 50, 0)
+        h = E.component_cubature(c.prev, c.motion, 1.0, c.loglik_fn)
+        assert h == pytest.approx(c.truth, abs=1e-6)

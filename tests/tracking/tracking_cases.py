@@ -85,3 +85,38 @@ def two_mode_case(dim: int, n: int, seed: int) -> Case:
     h1 = float(np.trapezoid(integrand, t))
     truth = h1 + (dim - 1) * 0.5 * math.log(2 * math.pi * math.e)
     return Case(prev, ParticleSet(x), fn(x), motion, 1.0, fn, truth)
+
+
+def spread_case(n: int, seed: int) -> Any:
+    """Search: uniform prior over 120 m x 120 m, 10 no-detection steps of a 20 m footprint
+    (P_miss 0.1) sweeping across, motion 5 m^2/s. Returns the filter and the entropy of (13) by
+    brute-force quadrature (0.4 m grid over the area + 15 m, exact separable mixture)."""
+    from companion.tracking.filter import ParticleFilter
+    from companion.tracking.motion import isotropic_mixture_log_density_grid
+    from companion.tracking.particles import normalize_log_weights
+    from companion.tracking.sensors import FootprintSensor, LinearGaussian
+
+    rng = np.random.default_rng(seed)
+    pf = ParticleFilter.from_prior(
+        RandomWalk(var_per_s=5.0, dim=2), rng, rng.uniform(0.0, 120.0, (n, 2))
+    )
+    for k in range(10):
+        c = np.array([10.0 + 10.0 * k, 60.0])
+
+        def inside(x: np.ndarray, c: np.ndarray = c) -> np.ndarray:
+            return np.sum((x - c) ** 2, axis=1) <= 400.0
+
+        pf.predict(1.0)
+        pf.update(FootprintSensor(LinearGaussian(4.0, 2), inside, 0.1), None)
+    h = 0.4
+    t = np.arange(-15.0, 135.0, h)
+    means, clw, parent = pf.motion.components(pf.prev.positions, 1.0)
+    clw = clw + normalize_log_weights(pf.prev.log_weights)[parent]
+    prior = isotropic_mixture_log_density_grid([t, t], means, clw, 5.0).ravel()
+    g0, g1 = np.meshgrid(t, t, indexing="ij")
+    nodes = np.stack([g0.ravel(), g1.ravel()], axis=1)
+    lf = pf.last_sensor.log_likelihood(None, nodes) + prior
+    rel = np.maximum(lf - lf.max(), -700.0)
+    f = np.exp(rel)
+    truth = float(-np.sum(f * rel) / f.sum() + math.log(f.sum() * h * h))
+    return pf, truth
