@@ -7,7 +7,8 @@ Keys written (640 x 480, 24 deg hfov, default renderer with distractors on):
   scenario's ``[render]`` gives: distractors, noise 2, no blur), target drawn, along a 22 deg-bank
   circle at 150 m flown at 25 m/s and 10 frames/s, tiles generated on demand as they come into
   view (included in the time); ``render_fps_effects`` the same with noise 3, blur 0.6 px and
-  exposure jitter 0.15 (the detection frames' settings).
+  exposure jitter 0.15 (the detection frames' settings). ``*_fps_per_cpu_s``: frames per second
+  of CPU time used by this process (all its threads), a figure less sensitive to other load.
 - ``classify_fps``: ``ColourClassifier.detect`` on the random detection frames below (each call
   timed on its own).
 - ``project_us_5000``: ``predicted_bearing`` of 5000 ground points (best of 5 x 200 calls);
@@ -90,12 +91,12 @@ def best_us(fn, number: int = 200, repeat: int = 5) -> float:
 
 
 def render_circle(renderer: SceneRenderer, rng: np.random.Generator, n: int = 600) -> tuple:
-    """(frames per second, tiles generated) rendering a 22 deg-bank circle at 150 m, 25 m/s,
-    10 frames/s, with the target 45 m off the track (tile generation included)."""
+    """(frames per wall second, frames per CPU second, tiles generated) rendering a 22 deg-bank
+    circle at 150 m, 25 m/s, 10 frames/s, the target 45 m off the track (tiles included)."""
     speed, phi = 25.0, math.radians(22.0)
     radius = speed**2 / (9.81 * math.tan(phi))
     tiles0 = renderer.scene.tiles_generated
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(n):
         psi = speed * 0.1 * k / radius
         pos = np.array([0.0, radius]) + radius * np.array([math.sin(psi), -math.cos(psi)])
@@ -103,7 +104,8 @@ def render_circle(renderer: SceneRenderer, rng: np.random.Generator, n: int = 60
         target = pos + 45.0 * np.array([math.sin(psi - 1.2), math.cos(psi - 1.2)])
         renderer.render(p, target, psi, rng)
     fps = n / (time.perf_counter() - t0)
-    return round(fps, 1), renderer.scene.tiles_generated - tiles0
+    cpu_fps = n / (time.process_time() - c0)
+    return round(fps, 1), round(cpu_fps, 1), renderer.scene.tiles_generated - tiles0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -139,7 +141,9 @@ def main(argv: list[str] | None = None) -> int:
     # scenario's [render] gives: noise 2, no blur) and the effects renderer used for detection
     default = SceneRenderer(camera, GroundScene(roads, seed=args.seed))
     for key, r in (("render_fps", default), ("render_fps_effects", renderer)):
-        out[key], out[key.replace("fps", "tiles_generated")] = render_circle(r, rng)
+        fps, cpu_fps, tiles = render_circle(r, rng)
+        out[key], out[key.replace("fps", "fps_per_cpu_s")] = fps, cpu_fps
+        out[key.replace("fps", "tiles_generated")] = tiles
     # detection quality on random frames
     tally = Tally()
     classify_s = 0.0
