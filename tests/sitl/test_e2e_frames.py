@@ -17,7 +17,8 @@ import numpy as np
 import pytest
 
 from camera.classify import ColourClassifier
-from camera.frame_wire import read_frame
+from camera.frame_wire import ENCODINGS, HEADER, FrameHeader, decode_payload, unpack_header
+from camera.frame_wire import _recv_exact as _exact
 from camera.geometry import Pose
 from camera.render import TargetAppearance
 from flightsim.scenario import SCENARIOS_DIR, load_scenario
@@ -61,16 +62,19 @@ def test_frame_stream_timing_and_content(sitl, tmp_path: Path) -> None:
     )  # fmt: skip
     proc.wait_ready()
     sock = _connect(video)
-    frames: list[tuple[int, int, np.ndarray]] = []
+    messages: list[tuple[FrameHeader, bytes]] = []  # kept encoded: decoded after the run
     try:
         while True:
-            header, image = read_frame(sock)
-            frames.append((header.seq, header.timestamp_us, image))
+            header = unpack_header(_exact(sock, HEADER.size))
+            _exact(sock, header.header_size - HEADER.size)
+            messages.append((header, _exact(sock, header.payload_size)))
     except ConnectionError:
         pass  # the run ended (--duration) and closed the stream
     finally:
         sock.close()
     assert proc.stop() == 0, proc.log()
+    assert {h.encoding for h, _ in messages} == {ENCODINGS["jpeg"]}
+    frames = [(h.seq, h.timestamp_us, decode_payload(h, payload)) for h, payload in messages]
 
     seq = np.array([f[0] for f in frames])
     ts = np.array([f[1] for f in frames], float)
