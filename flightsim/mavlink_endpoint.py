@@ -93,28 +93,8 @@ _FTP_ERR_FILE_NOT_FOUND = 10
 _FTP_OPEN_OPS = {3, 4, 6, 11, 12, 13}  # ListDirectory, OpenFileRO, CreateFile, Remove..., CRC32
 
 
-class AutopilotLike(Protocol):
-    """What the endpoint needs of flightsim.autopilot.Autopilot."""
-
-    mode: int
-    armed: bool
-
-    def set_mode(self, mode: int) -> bool: ...
-    def set_attitude_target(
-        self,
-        time_s: float,
-        roll_rad: float,
-        pitch_rad: float | None = None,
-        throttle: float | None = None,
-    ) -> bool: ...
-    def set_loiter(
-        self, center_ne: np.ndarray, radius_m: float, altitude_m: float | None = None
-    ) -> None: ...
-    def arm(self, armed: bool) -> bool: ...
-
-
 class SimLike(Protocol):
-    """What the endpoint needs of flightsim.sim.Simulation."""
+    """What the endpoint needs of flightsim.sim.Simulation (``autopilot`` is its Autopilot)."""
 
     time_s: float
     autopilot: Any
