@@ -378,7 +378,7 @@ class LiveRun:
 
     def _engage_step(self, t_ap: float | None) -> None:
         now = time.monotonic()
-        alive = self.link.alive(now)
+        alive = self.link.alive()
         decision = self.engagement.update(now, alive, self.link.status.custom_mode)
         if decision.mode_request is not None:
             self.link.set_mode(*decision.mode_request)
@@ -439,7 +439,7 @@ class LiveRun:
             wall = time.monotonic()
             due = latest is not None and latest >= next_sp
             if due or wall - last_engage_wall >= 0.2:
-                self._engage_step(latest if self.link.alive(wall) else None)
+                self._engage_step(latest if self.link.alive() else None)
                 last_engage_wall = wall
                 if due:
                     next_sp = max(next_sp + sp_period, latest)

@@ -110,6 +110,7 @@ class AutopilotLink:
         self._rate_window_start = 0.0
         self.measured_rates: dict[str, float] = {}
         self._home_event = threading.Event()
+        self._last_empty_poll = -math.inf
 
     # ----------------------------------------------------------------- connection
     def open(self, wait_s: float = 15.0) -> None:
@@ -184,13 +185,21 @@ class AutopilotLink:
             self._conn = None
 
     # ------------------------------------------------------------------- queries
-    def alive(self, now: float | None = None) -> bool:
-        """True while packets flow and heartbeats are recent."""
-        now = self.clock() if now is None else now
-        return (
-            now - self.status.last_packet_local <= self.silence_timeout_s
-            and now - self.status.last_heartbeat_local <= self.heartbeat_timeout_s
-        )
+    def alive(self) -> bool:
+        """True while packets flow and heartbeats are recent.
+
+        Silence is judged on evidence, not on the wall clock alone: the link is silent only when
+        a receive poll that found nothing came ``silence_timeout_s`` after the last packet. A
+        companion starved of CPU (its receive thread not running) therefore does not mistake its
+        own stall for a silent autopilot; an autopilot that really stops is noticed within
+        ``silence_timeout_s`` plus one poll (50 ms).
+        """
+        s = self.status
+        if s.last_heartbeat_local == -math.inf:
+            return False
+        looked = max(self._last_empty_poll, s.last_packet_local)
+        silent = self._last_empty_poll - s.last_packet_local > self.silence_timeout_s
+        return not silent and looked - s.last_heartbeat_local <= self.heartbeat_timeout_s
 
     def boot_time_now(self) -> float | None:
         return self.timesync.to_boot(self.clock())
@@ -319,6 +328,7 @@ class AutopilotLink:
             time.sleep(0.01)
             return None
         if msg is None:
+            self._last_empty_poll = self.clock()
             return None
         if msg.get_type() == "BAD_DATA":
             self.status.counters["bad_packets"] += 1
@@ -409,7 +419,7 @@ class AutopilotLink:
                 self._rate_window.clear()
                 self._rate_window_start = now
                 low = [k for k, r in self.measured_rates.items() if r < 0.8 * self.telemetry_hz]
-                if low and self.alive(now):
+                if low and self.alive():
                     log.info(
                         "telemetry rate low (%s); asking again",
                         ", ".join(f"{k} {self.measured_rates[k]:.1f} Hz" for k in low),
