@@ -295,7 +295,14 @@ def _register_kalman(sub: Any) -> None:
         description="Simulation 1 of the paper: 1-D (or 2-D) random walk with a linear Gaussian "
         "sensor; particle-filter entropy (eq. 13) against the Kalman filter's. Prints the JSON.",
     )
-    p.add_argument("--particles", type=int, nargs="+", default=list(d.particles), metavar="N")
+    p.add_argument(
+        "--particles",
+        type=int,
+        nargs="+",
+        default=list(d.particles),
+        metavar="N",
+        help="particle counts, one set of trials each (default 250 500 1000)",
+    )
     p.add_argument("--trials", type=int, default=d.trials, help="independent seeds per N")
     p.add_argument("--steps", type=int, default=d.steps, help="filter iterations per trial")
     p.add_argument("--seed", type=int, default=d.seed, help="base seed")
