@@ -26,6 +26,7 @@ from companion.tracking.entropy import _virtual_particles
 
 PAIR_TOL = 1e-3  # |x - y| <= PAIR_TOL * max(x, y): first divided difference by series
 TRIPLE_TOL = 0.05  # (hi - lo) <= TRIPLE_TOL * hi: whole triangle by Taylor series
+COLUMN_BLOCK = 1 << 18  # (triangle, column) pairs per block in entropy_columns
 GENERIC_TOL = 1e-4  # |(a-b)(b-c)(c-a)| > GENERIC_TOL (a+b+c)^3: symmetric closed form
 
 
@@ -100,18 +101,22 @@ def _triangle_xlogx_stable(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.nd
         out = 2.0 * (d_mh - d_lm) / (hi - lo)
     near = (hi - lo) <= TRIPLE_TOL * hi
     if np.any(near):
-        aa, bb, cc = a[near], b[near], c[near]
-        m = (aa + bb + cc) / 3.0
-        pos = m > 0.0
-        ms = np.where(pos, m, 1.0)
-        da, db, dc = aa - m, bb - m, cc - m
-        p2 = da * da + db * db + dc * dc
-        p3 = da**3 + db**3 + dc**3
-        p4 = da**4 + db**4 + dc**4
-        h2, h3, h4 = p2 / 2.0, p3 / 3.0, (p2 * p2 / 2.0 + p4) / 4.0
-        val = ms * np.log(ms) + h2 / (12.0 * ms) - h3 / (60.0 * ms**2) + h4 / (180.0 * ms**3)
-        out[near] = np.where(pos, val, 0.0)
+        out[near] = _taylor(a[near], b[near], c[near])
     return out
+
+
+def _taylor(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Taylor expansion of ``(1/A) int f log f`` about the mean vertex value (small spread)."""
+    m = (a + b + c) / 3.0
+    pos = m > 0.0
+    ms = np.where(pos, m, 1.0)
+    da, db, dc = a - m, b - m, c - m
+    p2 = da * da + db * db + dc * dc
+    p3 = da**3 + db**3 + dc**3
+    p4 = da**4 + db**4 + dc**4
+    h2, h3, h4 = p2 / 2.0, p3 / 3.0, (p2 * p2 / 2.0 + p4) / 4.0
+    val = ms * np.log(ms) + h2 / (12.0 * ms) - h3 / (60.0 * ms**2) + h4 / (180.0 * ms**3)
+    return np.where(pos, val, 0.0)
 
 
 def triangle_xlogx(
@@ -147,7 +152,12 @@ def triangle_xlogx(
         two = zeros == 2  # (0, 0, m): 2 G(m) / m^2 = m log m / 3 - 5 m / 18
         m = (ab + bb + cb)[two]
         vb[two] = m * np.log(m) / 3.0 - 5.0 * m / 18.0
-        rest = zeros < 2
+        hi = np.maximum(np.maximum(ab, bb), cb)
+        lo = np.minimum(np.minimum(ab, bb), cb)
+        near = (zeros == 0) & (hi - lo <= TRIPLE_TOL * hi)
+        if np.any(near):
+            vb[near] = _taylor(ab[near], bb[near], cb[near])
+        rest = (zeros < 2) & ~near
         if np.any(rest):
             vb[rest] = _triangle_xlogx_stable(ab[rest], bb[rest], cb[rest])
         out[bad] = vb
@@ -183,10 +193,16 @@ def entropy_columns(tri: Triangulation, log_values: np.ndarray) -> np.ndarray:
         vals[: tri.n_real] = np.exp(lv - np.where(ok, mx, 0.0)[None, :])
     s = tri.simplices
     gv = _g(vals)
-    fa, fb, fc = vals[s[:, 0]], vals[s[:, 1]], vals[s[:, 2]]
     area = tri.area[:, None]
-    z = (area * (fa + fb + fc)).sum(axis=0) / 3.0
-    i = (area * triangle_xlogx(fa, fb, fc, gv[s[:, 0]], gv[s[:, 1]], gv[s[:, 2]])).sum(axis=0)
+    z = np.empty(b)
+    i = np.empty(b)
+    step = max(1, COLUMN_BLOCK // max(len(s), 1))
+    for c0 in range(0, b, step):  # column blocks keep the temporaries small
+        blk = slice(c0, min(b, c0 + step))
+        v, g = vals[:, blk], gv[:, blk]
+        fa, fb, fc = v[s[:, 0]], v[s[:, 1]], v[s[:, 2]]
+        z[blk] = (area * (fa + fb + fc)).sum(axis=0) / 3.0
+        i[blk] = (area * triangle_xlogx(fa, fb, fc, g[s[:, 0]], g[s[:, 1]], g[s[:, 2]])).sum(axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
         h = np.log(z) - i / z
     return np.where(ok & (z > 0), h, np.nan)

@@ -55,6 +55,7 @@ from companion.tracking.resampling import systematic
 MODES = ("fast", "faithful")
 TIE_BREAKS = ("none", "distance")
 TRUNCATE_SIGMAS = 6.0  # mixture terms beyond 6 sigma (< 2e-8 of the peak) are dropped
+DENSE_BLOCK = 1 << 20  # kernel entries per row block of the dense mixture
 SPARSE_AREA_FACTOR = 8.0  # sparse mixture when the cloud box exceeds 8 kernel discs
 
 
@@ -395,9 +396,12 @@ class RecedingHorizonPlanner:
             if len(empty):
                 mix[empty] = self._dense_kernel(x[empty], means, var) @ wcomp
         else:
-            mix = (
-                self._dense_kernel(x, means, var).astype(np.float32) @ wcomp.astype(np.float32)
-            ).astype(float)
+            w32 = wcomp.astype(np.float32)
+            mix = np.empty((len(x), wcomp.shape[1]))
+            rows = max(1, DENSE_BLOCK // max(len(means), 1))
+            for r0 in range(0, len(x), rows):  # row blocks bound the (N, K) kernel's memory
+                blk = slice(r0, r0 + rows)
+                mix[blk] = self._dense_kernel(x[blk], means, var).astype(np.float32) @ w32
         with np.errstate(divide="ignore"):
             out = np.log(mix)
         return out + shift[None, :] - math.log(2.0 * math.pi * var)
