@@ -293,7 +293,10 @@ def component_cubature(
     idx = np.arange(k)
     src = np.concatenate([idx, pairs[:, 0], pairs[:, 1]])
     dst = np.concatenate([idx, pairs[:, 1], pairs[:, 0]])
-    d2 = np.sum(((means[dst] - means[src])[:, None, :] + offs[None, :, :]) ** 2, axis=2)
+    delta = means[dst] - means[src]
+    d2 = np.zeros((len(src), len(offs)))
+    for axis in range(d):  # (a tiny trailing axis makes numpy's sum slow: loop over it)
+        d2 += (delta[:, axis, None] + offs[None, :, axis]) ** 2
     shift = float(np.max(clw))
     arg = np.maximum((clw[src] - shift)[:, None] - (0.5 / var) * d2, EXP_CLIP)
     arg = np.where(d2 <= (nsigma * sigma) ** 2, arg, -np.inf)  # the 4-sigma truncation
