@@ -12,6 +12,7 @@ from camera.config import subcommand_cli  # noqa: E402
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "companion.app.experiments",
     "companion.app.live",
+    "companion.app.replay",
     "companion.app.campaign",
 )  # subcommand modules are added here as they land
 
