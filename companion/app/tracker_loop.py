@@ -156,3 +156,55 @@ class FrameTracker:
         return ParticleSet(
             ps.positions[idx].copy(), np.full(max_particles, -math.log(max_particles))
         )
+
+
+def frame_record(res: FrameResult, seq: int, pose: Pose, **extra) -> dict:
+    """The steps.jsonl record of one processed frame (``extra``: the caller's own fields)."""
+    return {
+        "kind": "frame",
+        "time_s": res.time_s,
+        "seq": seq,
+        "pose": {
+            "ned": pose.position_ned.tolist(),
+            "roll": pose.roll,
+            "pitch": pose.pitch,
+            "yaw": pose.yaw,
+        },
+        "detections": [
+            {
+                "px": d.centroid_px.tolist(),
+                "area_px": d.area_px,
+                "score": d.score,
+                "bearing": np.asarray(d.bearing).tolist(),
+            }
+            for d in res.detections
+        ],
+        "used": res.used,
+        "estimate": {"mean_ne": res.mean_ne.tolist(), "cov_ne": res.cov_ne.tolist()},
+        "entropy": res.entropy,
+        **extra,
+        "update_ms": res.update_ms,
+    }
+
+
+def draw_overlay(
+    image: np.ndarray,
+    camera: CameraModel,
+    particles: ParticleSet,
+    pose: Pose,
+    res: FrameResult,
+    label: str,
+) -> np.ndarray:
+    """A copy of the frame with up to 400 particles, the detections (green: used) and a label."""
+    import cv2
+
+    img = image.copy()
+    idx = np.linspace(0, particles.n - 1, min(particles.n, 400)).astype(int)
+    px, vis = camera.project(pose, particles.positions[idx])
+    for u, v in px[vis].astype(int):
+        cv2.circle(img, (int(u), int(v)), 1, (255, 255, 0), -1)
+    for i, d in enumerate(res.detections):
+        colour = (0, 255, 0) if i == res.used else (0, 165, 255)
+        cv2.circle(img, tuple(int(x) for x in d.centroid_px), 12, colour, 2)
+    cv2.putText(img, label, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1)
+    return img
