@@ -43,10 +43,11 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("scenario", help="scenario TOML file (configs/scenarios/*.toml)")
     p.add_argument(
         "--mavlink",
-        action="append",
+        action="extend",
+        nargs="+",
         metavar="URL",
         help=(
-            "pymavlink connection string, bidirectional; repeat for more "
+            "pymavlink connection string(s), each bidirectional; repeat or list several "
             f"(default: {' and '.join(DEFAULT_MAVLINK)})"
         ),
     )
