@@ -837,10 +837,11 @@ class MavlinkEndpoint:
         self.heading_target = (math.radians(p[1]), accel)
         return mavlink.MAV_RESULT_ACCEPTED
 
+    # Unknown message ids: FAILED, as ArduPilot answers (GCS_Common.cpp).
     def _cmd_set_message_interval(self, link: Link, p: list, is_int: bool, msg: Any) -> int:
         name = _message_name(int(p[0]))
         if name is None or not hasattr(self, "_msg_" + name.lower()):
-            return mavlink.MAV_RESULT_DENIED
+            return mavlink.MAV_RESULT_FAILED
         interval_us = float(p[1])
         if interval_us == 0:
             interval = link.default_interval(name)
@@ -855,7 +856,8 @@ class MavlinkEndpoint:
         msg_id = int(p[0])
         name = _message_name(msg_id)
         if name is None or not hasattr(self, "_msg_" + name.lower()):
-            return mavlink.MAV_RESULT_DENIED
+            self._send(link, mavlink.MAVLink_message_interval_message(msg_id & 0xFFFF, 0))
+            return mavlink.MAV_RESULT_FAILED
         interval = link.intervals.get(name)
         us = -1 if interval is None else round(interval * 1e6)
         self._send(link, mavlink.MAVLink_message_interval_message(msg_id, us))
@@ -864,7 +866,7 @@ class MavlinkEndpoint:
     def _cmd_request_message(self, link: Link, p: list, is_int: bool, msg: Any) -> int:
         name = _message_name(int(p[0]))
         if name is None or not hasattr(self, "_msg_" + name.lower()):
-            return mavlink.MAV_RESULT_DENIED
+            return mavlink.MAV_RESULT_FAILED
         self._after_ack.append(name)
         return mavlink.MAV_RESULT_ACCEPTED
 

@@ -110,7 +110,7 @@ def test_protocols_over_udp_and_tcp(sitl) -> None:
             assert m.get_type() != "VFR_HUD", "VFR_HUD still streamed after interval -1"
         assert recv(tconn, "VFR_HUD", 10.0)  # the other link still has it
         bad = command_long(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000)
-        assert bad.result == mavlink.MAV_RESULT_DENIED
+        assert bad.result == mavlink.MAV_RESULT_FAILED  # unknown id, as ArduPilot
 
         # REQUEST_MESSAGE, AUTOPILOT_VERSION, HOME_POSITION, TIMESYNC, FTP, missions.
         ack = command_long(
@@ -121,7 +121,7 @@ def test_protocols_over_udp_and_tcp(sitl) -> None:
         assert ver.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
         assert ver.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
         assert not ver.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_FTP
-        assert command_long(conn, mavlink.MAV_CMD_REQUEST_MESSAGE, 9999).result == 2  # DENIED
+        assert command_long(conn, mavlink.MAV_CMD_REQUEST_MESSAGE, 9999).result == 4  # FAILED
         home = load_scenario("demo").home
         command_long(conn, mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION)
         hp = recv(conn, "HOME_POSITION")
