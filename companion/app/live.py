@@ -40,6 +40,7 @@ from companion.tracking.motion import RandomWalk, RoadMotion
 from companion.video.sources import FrameSource, VideoFrame, open_source
 
 log = logging.getLogger(__name__)
+DO_SET_MODE = 176  # MAV_CMD_DO_SET_MODE
 
 
 # ----------------------------------------------------------------------------- building blocks
@@ -184,6 +185,7 @@ class LiveRun:
         self.cfg = cfg
         self.out = make_run_dir(args.out)
         self.stop = threading.Event()
+        self._stop_commanding = threading.Event()
         self.counters: Counter = Counter()
         self.seed = int(args.seed)
         ss = np.random.SeedSequence(self.seed)
@@ -379,7 +381,10 @@ class LiveRun:
     def _engage_step(self, t_ap: float | None) -> None:
         now = time.monotonic()
         alive = self.link.alive()
-        decision = self.engagement.update(now, alive, self.link.status.custom_mode)
+        ack = self.link.status.acks.get(DO_SET_MODE)
+        decision = self.engagement.update(
+            now, alive, self.link.status.custom_mode, None if ack is None else ack[0]
+        )
         if decision.mode_request is not None:
             self.link.set_mode(*decision.mode_request)
             self.counters["mode_requests"] += 1
@@ -398,17 +403,40 @@ class LiveRun:
             float(lat), float(lon), float(alt), h_acc, (0.0, 0.0), h, pdet, self.cfg.link["adsb"]
         )
 
+    def _command_loop(self) -> None:
+        """Engagement and setpoint streaming on their own thread: frame processing and planning
+        never delay a setpoint or the reaction to a silent autopilot. Setpoints are due by the
+        autopilot's clock (the newest telemetry stamp), so a sped-up sim gets them per sim second.
+        """
+        sp_period = 1.0 / self.cfg.link["setpoint_hz"]
+        next_sp = -math.inf
+        while not self._stop_commanding.wait(0.02):
+            latest = self.link.poses.latest_time()
+            due = latest is not None and latest >= next_sp and self.link.alive()
+            self._engage_step(latest if due else None)
+            if due:
+                next_sp = max(next_sp + sp_period, latest)
+
     # -- main loop ------------------------------------------------------------------------
     def run(self) -> dict:
-        lk = self.cfg.link
         dt = self.cfg.planner["dt_s"]
-        sp_period = 1.0 / lk["setpoint_hz"]
-        pub_period = 1.0 / lk["publish_hz"]
+        pub_period = 1.0 / self.cfg.link["publish_hz"]
         pending: list[tuple[VideoFrame, float]] = []
         t_start = None
-        next_plan = next_sp = next_pub = -math.inf
-        last_engage_wall = 0.0
         wall0 = time.monotonic()
+        commander = threading.Thread(target=self._command_loop, name="commander", daemon=True)
+        commander.start()
+        try:
+            t_start = self._loop(pending, dt, pub_period)
+        finally:
+            self._stop_commanding.set()
+            commander.join(timeout=5.0)
+        return self._finish(t_start, wall0)
+
+    def _loop(self, pending: list, dt: float, pub_period: float) -> float | None:
+        lk = self.cfg.link
+        t_start = None
+        next_plan = next_pub = -math.inf
         while not self.stop.is_set():
             frame = self.source.read(timeout=0.01)
             if frame is not None:
@@ -427,7 +455,7 @@ class LiveRun:
             if latest is not None:
                 if t_start is None:
                     t_start = latest
-                    next_plan = next_sp = next_pub = latest
+                    next_plan = next_pub = latest
                 if latest >= next_plan:
                     self._request_plan(latest)
                     next_plan = max(next_plan + dt, latest)
@@ -436,14 +464,7 @@ class LiveRun:
                     next_pub = max(next_pub + pub_period, latest)
                 if self.args.duration and latest - t_start >= self.args.duration:
                     break
-            wall = time.monotonic()
-            due = latest is not None and latest >= next_sp
-            if due or wall - last_engage_wall >= 0.2:
-                self._engage_step(latest if self.link.alive() else None)
-                last_engage_wall = wall
-                if due:
-                    next_sp = max(next_sp + sp_period, latest)
-        return self._finish(t_start, wall0)
+        return t_start
 
     def _finish(self, t_start: float | None, wall0: float) -> dict:
         mode = None

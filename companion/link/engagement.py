@@ -6,7 +6,10 @@ for a mode. States:
 
 - ``advisory``: estimates, plans and logs; sends nothing that moves the aircraft (the default).
 - ``pre_stream``: (PX4) setpoints stream for ``profile.pre_stream_s`` before the mode switch.
-- ``switching``: the engage mode was asked for (again every ``retry_s``) and setpoints stream.
+- ``switching``: the engage mode was asked for and setpoints stream. The request is repeated
+  every ``retry_s`` only while it is unanswered or refused; once the autopilot ACCEPTED it, the
+  companion waits ``confirm_s`` for the heartbeat to show the mode (asking again then could undo
+  a pilot's change made in between).
 - ``engaged``: the autopilot is in the engage mode; setpoints stream.
 - ``released``: the pilot (or a failsafe) changed mode while engaged, or to a third mode while
   the switch was pending: stop, never fight.
@@ -34,10 +37,12 @@ class Engagement:
         engage: bool = False,
         retry_s: float = 1.0,
         max_tries: int = 5,
+        confirm_s: float = 3.0,
     ) -> None:
         self.profile = profile
         self.state = "advisory"
         self.retry_s = retry_s
+        self.confirm_s = confirm_s
         self.max_tries = max_tries
         self._since = 0.0
         self._last_request = -1e9
@@ -60,7 +65,10 @@ class Engagement:
     def commanding(self) -> bool:
         return self.state in ("pre_stream", "switching", "engaged")
 
-    def update(self, now: float, link_alive: bool, custom_mode: int) -> Decision:
+    def update(
+        self, now: float, link_alive: bool, custom_mode: int, ack: int | None = None
+    ) -> Decision:
+        """``ack``: the MAV_RESULT of the latest mode request, None while unanswered."""
         if not link_alive:
             if self.commanding or self._pending:
                 self._pending = False
@@ -90,7 +98,8 @@ class Engagement:
             if self.profile.is_engaged_mode(custom_mode):
                 self._enter(now, "engaged")
                 return Decision(True)
-            if now - self._last_request >= self.retry_s:
+            wait = self.confirm_s if ack == 0 else self.retry_s  # 0 = MAV_RESULT_ACCEPTED
+            if now - self._last_request >= wait:
                 if self._tries >= self.max_tries:
                     self._enter(now, "advisory")
                     return Decision(False)

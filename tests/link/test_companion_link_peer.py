@@ -162,7 +162,6 @@ def test_heartbeat_loss_stops_commanding_and_waits_to_be_told(tmp_path, video):
         ap.mute = True  # the autopilot goes quiet
         lost = time.monotonic()
         time.sleep(2.0)
-        stopped = [t for t, _ in ap.setpoints if t > lost + 1.0]
         n_frames_lost = sum(1 for _ in (comp.out / "steps.jsonl").open())
         ap.mute = False
         back = time.monotonic()
@@ -173,7 +172,11 @@ def test_heartbeat_loss_stops_commanding_and_waits_to_be_told(tmp_path, video):
     finally:
         summary = comp.stop()
         ap.close()
-    assert stopped == []  # stopped commanding within 1 s of the silence
+    # the companion decided within 1 s of the silence (its history is on the same monotonic clock)
+    loss_t = next(t for t, s in summary["engagement_history"] if s == "link_lost")
+    assert 0.0 < loss_t - lost <= 1.0
+    # and nothing it sent arrived after that (0.3 s of delivery slack on a loaded machine)
+    assert [t for t, _ in ap.setpoints if loss_t + 0.3 < t < back] == []
     assert quiet_after_back == []  # link back, but no commanding until told
     states = [s for _, s in summary["engagement_history"]]
     assert "link_lost" in states and states[-1] == "advisory"

@@ -68,3 +68,15 @@ def test_pilot_mode_change_during_the_switch_is_respected():
     assert not e.update(0.5, True, FBWA).send_setpoint  # the pilot chose FBWA meanwhile
     assert e.state == "released"
     assert all(e.update(1 + k, True, FBWA).mode_request is None for k in range(5))
+
+
+def test_accepted_request_is_not_repeated_before_confirmation():
+    e = Engagement(ARDUPILOT, engage=True, retry_s=1.0, confirm_s=3.0)
+    assert e.update(0.0, True, LOITER).mode_request is not None
+    # accepted but the heartbeat has not shown GUIDED yet: no second request within confirm_s
+    assert all(e.update(0.1 * k, True, LOITER, ack=0).mode_request is None for k in range(1, 29))
+    assert e.update(3.05, True, LOITER, ack=0).mode_request is not None
+    # refused: asked again after retry_s
+    e = Engagement(ARDUPILOT, engage=True)
+    e.update(0.0, True, LOITER)
+    assert e.update(1.05, True, LOITER, ack=4).mode_request is not None
