@@ -428,6 +428,19 @@ def _single_blas_threads() -> Iterator[None]:
                 os.environ[k] = v
 
 
+def _exit_with_parent(parent_pid: int) -> None:
+    """Pool worker initializer: exit when the campaign process is gone (killed without its
+    process group), instead of running orphaned."""
+    import threading
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="exit-with-parent", daemon=True).start()
+
+
 @contextlib.contextmanager
 def open_executor(kind: str, workers: int, scheduler: str | None = None) -> Iterator[Executor]:
     """A ``concurrent.futures.Executor``: ``local`` = ProcessPoolExecutor of spawned workers;
@@ -438,11 +451,20 @@ def open_executor(kind: str, workers: int, scheduler: str | None = None) -> Iter
         from concurrent.futures import ProcessPoolExecutor
 
         with _single_blas_threads():
-            ex = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+            ex = ProcessPoolExecutor(
+                workers,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_exit_with_parent,
+                initargs=(os.getpid(),),
+            )
         try:
             yield ex
-        finally:
-            ex.shutdown(wait=True, cancel_futures=True)
+        except BaseException:  # interrupted: stop the runs in progress, not wait for them
+            for proc in list((getattr(ex, "_processes", None) or {}).values()):
+                proc.terminate()
+            ex.shutdown(wait=False, cancel_futures=True)
+            raise
+        ex.shutdown(wait=True)
         return
     if kind != "dask":
         raise UserError(f"--executor: must be local or dask, got {kind!r}")
@@ -778,7 +800,21 @@ def write_outputs(
 SCHEDULER_RE = re.compile(r"^(tcp|tls|ws|wss|inproc|ucx)://[^\s/]+(:\d+)?/?$")
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt  # SIGTERM as Ctrl-C: the workers are stopped, finished lines kept
+
+
 def _cli(args: argparse.Namespace) -> int:
+    import signal
+
+    previous = signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        return _run_cli(args)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _run_cli(args: argparse.Namespace) -> int:
     campaign = load_campaign(args.campaign)
     if args.scheduler is not None:
         if args.executor != "dask":
