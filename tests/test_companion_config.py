@@ -1,0 +1,67 @@
+"""The companion's scenario sections: defaults, one-line errors naming the key, documentation."""
+
+from pathlib import Path
+
+import pytest
+
+from camera.config import ConfigError
+from companion.app.config import (
+    COMPANION_FIELDS,
+    PLANNER_FIELDS,
+    PRIOR_FIELDS,
+    TRACKER_FIELDS,
+    companion_config,
+    load_companion_config,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_every_companion_key_is_documented():
+    doc = (ROOT / "configs" / "README.md").read_text()
+    for section, fields in (
+        ("prior", PRIOR_FIELDS),
+        ("tracker", TRACKER_FIELDS),
+        ("planner", PLANNER_FIELDS),
+        ("companion", COMPANION_FIELDS),
+    ):
+        part = doc.split(f"### `[{section}]`", 1)
+        assert len(part) == 2, section
+        table = part[1].split("###", 1)[0]
+        for f in fields:
+            assert f"`{f.name}`" in table, f"{section}.{f.name}"
+
+
+def test_bundled_scenarios_load():
+    for path in sorted((ROOT / "configs" / "scenarios").glob("*.toml")):
+        cfg = load_companion_config(path)
+        assert cfg.camera.width > 0
+
+
+@pytest.mark.parametrize(
+    "raw, fragment",
+    [
+        ({"tracker": {"particles": 5}}, "key 'tracker.particles': must be >= 10"),
+        ({"tracker": {"estimator": "magic"}}, "key 'tracker.estimator'"),
+        ({"tracker": {"motoin": "road"}}, "unknown key 'tracker.motoin'"),
+        ({"prior": {"size_m": [300.0, -1.0]}}, "key 'prior.size_m'"),
+        ({"prior": {"centre_ne_m": [1.0]}}, "key 'prior.centre_ne_m'"),
+        ({"planner": {"controller": "pid"}}, "key 'planner.controller'"),
+        ({"planner": {"n_samples": 1}}, "key 'planner.n_samples'"),
+        ({"companion": {"telemetry_hz": 5.0}}, "key 'companion.telemetry_hz'"),
+        ({"home": {"lat_deg": 95.0, "lon_deg": 0.0, "alt_m": 0.0}}, "key 'home.lat_deg'"),
+        ({"world": {"roads": [{"points_m": [[0, 0]]}]}}, "world.roads[0].points_m"),
+        ({"camera": {"hfov_deg": 500.0}}, "camera.hfov_deg"),
+    ],
+)
+def test_bad_companion_values_name_the_key(raw, fragment):
+    with pytest.raises(ConfigError) as exc:
+        companion_config(raw)
+    assert fragment in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_file_name_prefixes_the_error(tmp_path):
+    p = tmp_path / "bad.toml"
+    p.write_text("[tracker]\nparticles = 1\n")
+    with pytest.raises(ConfigError, match=r"bad.toml: key 'tracker.particles'"):
+        load_companion_config(p)
