@@ -222,3 +222,32 @@ def test_component_cubature_is_exact_for_separated_modes() -> None:
         c = two_mode_case(dim, 50, 0)
         h = E.component_cubature(c.prev, c.motion, 1.0, c.loglik_fn)
         assert h == pytest.approx(c.truth, abs=1e-6)
+
+
+def test_quadrature_with_the_road_model_matches_brute_force() -> None:
+    """Eq. (16) components (two-way road: a two-mode prediction) through the grid and the
+    cubature paths, against a brute-force 0.25 m quadrature of (13) with the exact mixture."""
+    from camera.roads import Road, RoadNetwork
+    from companion.tracking.motion import RoadMotion
+
+    net = RoadNetwork([Road(np.array([[0.0, 0.0], [200.0, 0.0]]), direction="both")], 10.0)
+    m = RoadMotion(net, 15.0, 5.0)
+    rng = np.random.default_rng(4)
+    prev = ParticleSet(np.array([100.0, 0.0]) + rng.normal(0, 2.0, (400, 2)))
+    x = m.sample(prev.positions, 1.0, rng)
+
+    def fn(p: np.ndarray) -> np.ndarray:  # a wide detection near the forward mode
+        return -0.5 * np.sum((p - [112.0, 1.0]) ** 2, axis=1) / 36.0
+
+    t0, t1 = np.arange(60.0, 140.0, 0.25), np.arange(-30.0, 30.0, 0.25)
+    g0, g1 = np.meshgrid(t0, t1, indexing="ij")
+    nodes = np.stack([g0.ravel(), g1.ravel()], axis=1)
+    lf = fn(nodes) + m.mixture_log_density(nodes, prev.positions, prev.log_weights, 1.0, "exact")
+    rel = lf - lf.max()
+    f = np.exp(rel)
+    ref = -np.sum(f * rel) / f.sum() + math.log(f.sum() * 0.0625)
+    q = E.get_estimator("quadrature")
+    assert q.axes(ParticleSet(x), fn(x), m, 1.0) is not None
+    assert q(prev, ParticleSet(x), fn(x), m, 1.0, fn) == pytest.approx(ref, abs=1e-4)
+    cub = E.component_cubature(prev, m, 1.0, fn, max_terms=10**8)  # dense: above the budget
+    assert cub == pytest.approx(ref, abs=0.02)
