@@ -222,7 +222,10 @@ def _scenario_spec(
         scenario = load_scenario(path)
     except ConfigError as exc:
         raise ConfigError(f"key '{where}.scenario': {exc}") from None
-    spec = dataclasses.replace(spec, scenario=str(path.resolve()))
+    # a bundled scenario stays a name (each worker resolves it in its own installation, and the
+    # run id does not depend on where the checkout lives); a file of the user's an absolute path
+    if Path(spec.scenario).is_file():
+        spec = dataclasses.replace(spec, scenario=str(path.resolve()))
     if s["cost_horizon_steps"] is not None:
         spec = dataclasses.replace(spec, cost_horizon_steps=s["cost_horizon_steps"])
     sha = hashlib.sha256(path.read_bytes()).hexdigest()
