@@ -69,6 +69,7 @@ TOP_FIELDS = (
     Field("first_seed", int, 1, lo=0),
     Field("fidelity", str, "paper", choices=("paper", "full")),
     Field("metric", str, "time_avg_cost", choices=METRICS, doc="the plotted metric"),
+    Field("reference", str, "", doc="controller the others are compared with, seed by seed"),
 )
 GRID_FIELDS = (
     Field("scenarios", list),
@@ -164,6 +165,7 @@ class Campaign:
     metric: str
     settings: dict[str, Any]
     runs: tuple[RunSpec, ...]
+    reference: str | None = None
 
 
 def resolve_campaign_path(path: str | Path) -> Path:
@@ -285,6 +287,8 @@ def campaign_from_dict(raw: dict[str, Any], path: Path) -> Campaign:
             raise ConfigError(
                 f"key 'grid.controllers': {label!r} has no [controllers.{label}] table"
             )
+    if top["reference"] and top["reference"] not in controllers:
+        raise ConfigError(f"key 'reference': {top['reference']!r} is not in grid.controllers")
     specs = paper_specs()
     seeds = range(top["first_seed"], top["first_seed"] + top["seeds"])
     runs: list[RunSpec] = []
@@ -313,7 +317,15 @@ def campaign_from_dict(raw: dict[str, Any], path: Path) -> Campaign:
                             )
                         )
     settings = {**top, "grid": grid}
-    return Campaign(top["name"], top["description"], path, top["metric"], settings, tuple(runs))
+    return Campaign(
+        top["name"],
+        top["description"],
+        path,
+        top["metric"],
+        settings,
+        tuple(runs),
+        top["reference"] or None,
+    )
 
 
 def _keys(raw: dict[str, Any], table: str) -> tuple[str, ...]:
@@ -636,9 +648,49 @@ def mean_interval(values: Sequence[float]) -> tuple[float, float, float]:
     return mean, mean - half, mean + half
 
 
-def aggregate(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+def aggregate(
+    records: Sequence[dict[str, Any]], metric: str | None = None, reference: str | None = None
+) -> list[dict[str, Any]]:
     """One row per cell (scenario, controller, horizon, particles) in first-seen order: n runs
-    and per metric n (runs where it is defined), mean, ci95_lo, ci95_hi."""
+    and per metric n (runs where it is defined), mean, ci95_lo, ci95_hi. With ``reference`` (a
+    controller) and ``metric``, also ``diff_n`` / ``diff_mean`` / ``diff_ci95_lo`` / ``_hi``: the
+    paired difference cell - reference over the seeds both have (same scenario and particles;
+    the same horizon when the reference has one), the interval from ``paired_difference``."""
+    rows = _cell_rows(records)
+    if reference is None or metric is None:
+        return rows
+    from companion.app.sim_experiments import paired_difference
+
+    values: dict[tuple[Any, ...], dict[int, float]] = {}
+    for r in records:
+        v = r["metrics"].get(metric)
+        if v is not None:
+            key = (r["scenario"], r["controller"], r["horizon_steps"], r["particles"])
+            values.setdefault(key, {})[r["seed"]] = v
+    for row in rows:
+        cell = (row["scenario"], row["controller"], row["horizon_steps"], row["particles"])
+        ref = next(
+            (
+                k
+                for k in values
+                if k[0] == cell[0]
+                and k[1] == reference
+                and k[3] == cell[3]
+                and k[2] in (None, cell[2])
+            ),
+            None,
+        )
+        seeds = sorted(set(values.get(cell, {})) & set(values.get(ref, {}))) if ref else []
+        row["diff_n"] = len(seeds) if row["controller"] != reference else 0
+        row["diff_mean"] = row["diff_ci95_lo"] = row["diff_ci95_hi"] = math.nan
+        if row["diff_n"]:
+            d = paired_difference([values[cell][k] for k in seeds], [values[ref][k] for k in seeds])
+            row["diff_mean"] = d["mean_diff"]
+            row["diff_ci95_lo"], row["diff_ci95_hi"] = d["ci95"]
+    return rows
+
+
+def _cell_rows(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     cells: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in records:
         key = (r["scenario"], r["controller"], r["horizon_steps"], r["particles"])
@@ -679,9 +731,15 @@ def write_csv(rows: Sequence[dict[str, Any]], path: Path) -> None:
             w.writerow({k: _num(v) for k, v in row.items()})
 
 
-def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
-    """The aggregate table as Markdown: per metric ``mean [lo, hi]`` (n when some runs lack it)."""
+def markdown_table(
+    rows: Sequence[dict[str, Any]], metric: str | None = None, reference: str | None = None
+) -> str:
+    """The aggregate table as Markdown: per metric ``mean [lo, hi]`` (n when some runs lack it);
+    with a reference, a last column of the paired difference of ``metric``."""
+    paired = bool(rows) and "diff_n" in rows[0]
     head = ["scenario", "controller", "T", "particles", "runs", *METRICS]
+    if paired:
+        head.append(f"{metric} - {reference} (paired)")
     lines = ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for r in rows:
         cells = [
@@ -702,19 +760,51 @@ def markdown_table(rows: Sequence[dict[str, Any]]) -> str:
             if r[f"{m}_n"] != r["runs"]:
                 text += f" (n={r[f'{m}_n']})"
             cells.append(text)
+        if paired:
+            cells.append(_interval_text(r["diff_mean"], r["diff_ci95_lo"], r["diff_ci95_hi"]))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 
 
+def _interval_text(mean: float, lo: float, hi: float) -> str:
+    if not math.isfinite(mean):
+        return "-"
+    return f"{mean:.3g}" + (f" [{lo:.3g}, {hi:.3g}]" if math.isfinite(lo) else "")
+
+
 def plot_cost_vs_horizon(
-    rows: Sequence[dict[str, Any]], metric: str, path: Path, title: str = ""
+    rows: Sequence[dict[str, Any]],
+    metric: str,
+    path: Path,
+    title: str = "",
+    reference: str | None = None,
 ) -> None:
     """``metric`` (mean, 95 % interval) against the planning horizon T, one line per scenario /
-    controller / particles; a controller without a horizon is a dashed level with its band."""
+    controller / particles; a controller without a horizon is a dashed level with its band. With
+    paired differences in ``rows``, a second panel: cell - ``reference``, seed by seed."""
     from companion.app.sim_experiments import _plt
 
     plt = _plt()
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    paired = bool(rows) and "diff_n" in rows[0]
+    fig, axes = plt.subplots(1, 2 if paired else 1, figsize=(13 if paired else 7, 4.5))
+    axes = np.atleast_1d(axes)
+    _draw_vs_horizon(axes[0], rows, f"{metric}_mean", f"{metric}_ci95_lo", f"{metric}_ci95_hi")
+    axes[0].set_ylabel(f"{metric} (mean, 95 % interval)")
+    axes[0].set_title(title, fontsize=10)
+    if paired:
+        others = [r for r in rows if r["diff_n"]]
+        _draw_vs_horizon(axes[1], others, "diff_mean", "diff_ci95_lo", "diff_ci95_hi")
+        axes[1].axhline(0.0, color="k", lw=0.8)
+        axes[1].set_ylabel(f"{metric} - {reference} (paired by seed, 95 % interval)")
+        axes[1].set_title(f"difference from {reference}, seed by seed", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _draw_vs_horizon(
+    ax: Any, rows: Sequence[dict[str, Any]], mean_key: str, lo_key: str, hi_key: str
+) -> None:
     horizons = sorted({r["horizon_steps"] for r in rows if r["horizon_steps"] is not None})
     series: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in rows:
@@ -725,9 +815,9 @@ def plot_cost_vs_horizon(
         label = (
             ctrl + (f", N={n}" if many_particles else "") + (f", {scen}" if many_scenarios else "")
         )
-        y = np.array([r[f"{metric}_mean"] for r in rs], float)
-        lo = np.array([r[f"{metric}_ci95_lo"] for r in rs], float)
-        hi = np.array([r[f"{metric}_ci95_hi"] for r in rs], float)
+        y = np.array([r[mean_key] for r in rs], float)
+        lo = np.array([r[lo_key] for r in rs], float)
+        hi = np.array([r[hi_key] for r in rs], float)
         if rs[0]["horizon_steps"] is None:
             xs = [min(horizons, default=0) - 0.3, max(horizons, default=1) + 0.3]
             line = ax.plot(xs, [y[0], y[0]], "--", lw=1.2, label=f"{label} (no horizon)")[0]
@@ -742,15 +832,11 @@ def plot_cost_vs_horizon(
             x, y, yerr=np.where(np.isfinite(err), err, 0.0), fmt="o-", capsize=3, label=label
         )
     ax.set_xlabel("planning horizon T (control steps)")
-    ax.set_ylabel(f"{metric} (mean, 95 % interval)")
     if horizons:
         ax.set_xticks(horizons)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    if series:
+        ax.legend(fontsize=8)
 
 
 def write_outputs(
@@ -759,10 +845,11 @@ def write_outputs(
     """aggregate.csv, aggregate.md, cost_vs_horizon.png and summary.json in ``out``."""
     from companion.app.experiments import _write_json, versions
 
-    rows = aggregate(outcome.records)
+    rows = aggregate(outcome.records, campaign.metric, campaign.reference)
     try:
         write_csv(rows, out / "aggregate.csv")
-        (out / "aggregate.md").write_text(markdown_table(rows))
+        text = markdown_table(rows, campaign.metric, campaign.reference)
+        (out / "aggregate.md").write_text(text)
     except OSError as exc:
         raise UserError(f"--out {out}: cannot write: {exc.strerror}") from None
     seeds = campaign.settings["seeds"]
@@ -771,6 +858,7 @@ def write_outputs(
         campaign.metric,
         out / "cost_vs_horizon.png",
         f"{campaign.name}: {campaign.metric} against horizon ({seeds} seeds per cell)",
+        campaign.reference,
     )
     summary = {
         "campaign": campaign.name,

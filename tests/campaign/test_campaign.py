@@ -25,6 +25,7 @@ from companion.app.campaign import (
     read_results,
     run_campaign,
 )
+from companion.app.sim_experiments import METRICS
 from companion.cli import main
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -347,3 +348,30 @@ def test_killed_campaign_resumes_without_loss_or_repeat(tmp_path):
     # a third run has nothing left to do and changes nothing
     assert main(["campaign", str(path), "--out", str(out)]) == 0
     assert results.read_bytes() == after
+
+
+def test_paired_difference_against_the_reference_controller():
+    def rec(ctrl, h, seed, cost):
+        return {
+            "scenario": "s",
+            "controller": ctrl,
+            "horizon_steps": h,
+            "particles": 50,
+            "seed": seed,
+            "metrics": dict.fromkeys(METRICS, 1.0) | {"time_avg_cost": cost},
+        }
+
+    ref = {1: 10.0, 2: 20.0, 3: 30.0, 4: 40.0}
+    rhc = {1: 9.0, 2: 18.5, 3: 28.0, 5: 99.0}  # seed 4 missing, seed 5 has no reference run
+    recs = [rec("p", None, k, v) for k, v in ref.items()]
+    recs += [rec("rhc", 3, k, v) for k, v in rhc.items()]
+    rows = {r["controller"]: r for r in aggregate(recs, "time_avg_cost", "p")}
+    d = [-1.0, -1.5, -2.0]  # seeds 1-3 only
+    half = 4.302652729911275 * np.std(d, ddof=1) / math.sqrt(3)  # t(0.975, 2)
+    r = rows["rhc"]
+    assert r["diff_n"] == 3 and r["diff_mean"] == pytest.approx(-1.5)
+    assert (r["diff_ci95_lo"], r["diff_ci95_hi"]) == pytest.approx((-1.5 - half, -1.5 + half))
+    assert rows["p"]["diff_n"] == 0 and math.isnan(rows["p"]["diff_mean"])
+    md = markdown_table(list(rows.values()), "time_avg_cost", "p")
+    assert "time_avg_cost - p (paired)" in md and f"-1.5 [{-1.5 - half:.3g}," in md
+    assert "diff_n" not in aggregate(recs)[0]  # no reference, no paired columns
