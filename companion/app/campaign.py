@@ -465,6 +465,7 @@ def open_executor(kind: str, workers: int, scheduler: str | None = None) -> Iter
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
+        # held while the pool lives: it spawns its workers on demand (at submit), not here
         with _single_blas_threads():
             ex = ProcessPoolExecutor(
                 workers,
@@ -472,14 +473,14 @@ def open_executor(kind: str, workers: int, scheduler: str | None = None) -> Iter
                 initializer=_exit_with_parent,
                 initargs=(os.getpid(),),
             )
-        try:
-            yield ex
-        except BaseException:  # interrupted: stop the runs in progress, not wait for them
-            for proc in list((getattr(ex, "_processes", None) or {}).values()):
-                proc.terminate()
-            ex.shutdown(wait=False, cancel_futures=True)
-            raise
-        ex.shutdown(wait=True)
+            try:
+                yield ex
+            except BaseException:  # interrupted: stop the runs in progress, not wait for them
+                for proc in list((getattr(ex, "_processes", None) or {}).values()):
+                    proc.terminate()
+                ex.shutdown(wait=False, cancel_futures=True)
+                raise
+            ex.shutdown(wait=True)
         return
     if kind != "dask":
         raise UserError(f"--executor: must be local or dask, got {kind!r}")

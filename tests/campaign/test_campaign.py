@@ -375,3 +375,15 @@ def test_paired_difference_against_the_reference_controller():
     md = markdown_table(list(rows.values()), "time_avg_cost", "p")
     assert "time_avg_cost - p (paired)" in md and f"-1.5 [{-1.5 - half:.3g}," in md
     assert "diff_n" not in aggregate(recs)[0]  # no reference, no paired columns
+
+
+@pytest.mark.parametrize("kind", ["local", "dask"])
+def test_workers_run_blas_single_threaded(monkeypatch, kind):
+    from companion.app.campaign import BLAS_ENV, open_executor
+
+    for name in BLAS_ENV:
+        monkeypatch.setenv(name, "4")
+    with open_executor(kind, 1) as ex:
+        seen = [ex.submit(os.getenv, name).result(timeout=60) for name in BLAS_ENV]
+    assert seen == ["1"] * len(BLAS_ENV)
+    assert os.environ["OPENBLAS_NUM_THREADS"] == "4"  # the caller's own setting is left alone
