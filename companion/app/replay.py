@@ -404,9 +404,15 @@ class Replay:
             "score": score,
             "files": {
                 "steps": "steps.jsonl",
-                "track_plot": "track.png",
-                "cost_plot": "costs.png",
-                "figure10": "figure10.png",
+                **(
+                    {}
+                    if self.args.no_plots
+                    else {
+                        "track_plot": "track.png",
+                        "cost_plot": "costs.png",
+                        "figure10": "figure10.png",
+                    }
+                ),
                 "overlay_video": None if self.args.no_overlay else "overlay.mp4",
             },
         }
@@ -434,7 +440,8 @@ def replay_command(args: argparse.Namespace) -> int:
     cfg = load_companion_config(args.config)
     replay = Replay(args, cfg)
     summary = replay.run()
-    replay.plots()
+    if not args.no_plots:
+        replay.plots()
     score = summary["score"]
     rms = ""
     if score is not None:
@@ -504,6 +511,9 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the particle filter")
     p.add_argument("--no-overlay", action="store_true", help="do not write overlay.mp4")
+    p.add_argument(
+        "--no-plots", action="store_true", help="do not draw track.png, costs.png, figure10.png"
+    )
 
     def func(args: argparse.Namespace) -> int:
         if args.out is None:

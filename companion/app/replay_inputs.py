@@ -179,13 +179,24 @@ class TelemetryLog:
         return max(min(a), min(p)), min(max(a), max(p))
 
 
-def _open_log(path: Path):
+def _open_log(path: Path, kind: str) -> tuple[object, str | None]:
+    """pymavlink's reader for the file; a tlog its index cannot take is read as a stream."""
     from pymavlink import mavutil
 
     try:
-        return mavutil.mavlink_connection(str(path))
+        return mavutil.mavlink_connection(str(path)), None
     except Exception as exc:  # pymavlink raises many kinds on a bad file
+        if kind != "tlog":
+            raise UserError(f"--telemetry {path}: pymavlink cannot read it: {exc}") from None
+        first = exc
+    try:  # the indexed (mmap) tlog reader trips on some damage; the streaming one resyncs
+        conn = mavutil.mavlogfile(str(path), robust_parsing=True)
+    except Exception as exc:
         raise UserError(f"--telemetry {path}: pymavlink cannot read it: {exc}") from None
+    return conn, (
+        f"telemetry {path}: pymavlink's indexed reader failed ({first!r}), damaged log; "
+        "read as a stream instead"
+    )
 
 
 def read_telemetry(path: str | Path) -> TelemetryLog:
@@ -196,10 +207,13 @@ def read_telemetry(path: str | Path) -> TelemetryLog:
     if p.stat().st_size == 0:
         raise UserError(f"--telemetry {p}: empty file")
     kind = "dataflash" if p.suffix.lower() in (".bin", ".px4log") else "tlog"
-    conn = _open_log(p)
+    conn, note = _open_log(p, kind)
     out = TelemetryLog(
         p, kind, Series("attitude"), Series("position"), None, None, Counter(), [], None
     )
+    if note is not None:
+        out.warnings.append(note)
+        log.warning("%s", note)
     reader = _read_dataflash if kind == "dataflash" else _read_tlog
     try:
         reader(conn, out)
@@ -223,7 +237,7 @@ def read_telemetry(path: str | Path) -> TelemetryLog:
     return out
 
 
-def _stopped_early(conn, out: TelemetryLog, exc: Exception | None, last_offset: int) -> None:
+def _stopped_early(out: TelemetryLog, exc: Exception | None, last_offset: int) -> None:
     size = out.path.stat().st_size
     last_t = max(out.attitude.t[-1:] + out.position.t[-1:], default=None)
     where = f"t = {last_t:.2f} s" if last_t is not None else "the start"
@@ -243,9 +257,15 @@ def _stopped_early(conn, out: TelemetryLog, exc: Exception | None, last_offset: 
     log.warning("%s", msg)
 
 
-def _read_tlog(conn, out: TelemetryLog) -> None:
-    from pymavlink import mavutil
+def _position(conn) -> int:
+    """Byte offset in the log of the message just read (indexed or streaming reader)."""
+    off = getattr(conn, "offset", None)
+    if off is None and hasattr(conn, "f"):
+        off = conn.f.tell()
+    return int(off or 0)
 
+
+def _read_tlog(conn, out: TelemetryLog) -> None:
     src = None
     last_offset = 0
     exc: Exception | None = None
@@ -300,11 +320,8 @@ def _read_tlog(conn, out: TelemetryLog) -> None:
             out.counters["bad_fields"] += 1
             log.debug("bad %s: %s", kind, e)
             continue
-        last_offset = int(getattr(conn, "offset", 0) or 0)
-    if isinstance(conn, mavutil.mavmmaplog):
-        _stopped_early(conn, out, exc, last_offset)
-    elif exc is not None:
-        _stopped_early(conn, out, exc, last_offset)
+        last_offset = _position(conn)
+    _stopped_early(out, exc, last_offset)
 
 
 def _read_dataflash(conn, out: TelemetryLog) -> None:
@@ -343,7 +360,7 @@ def _read_dataflash(conn, out: TelemetryLog) -> None:
             out.counters["bad_fields"] += 1
             log.debug("bad %s: %s", kind, e)
             continue
-        last_offset = int(getattr(conn, "offset", 0) or 0)
+        last_offset = _position(conn)
     if not have_att:
         out.attitude = ahr2_att
     if not have_pos:
@@ -351,7 +368,7 @@ def _read_dataflash(conn, out: TelemetryLog) -> None:
     out.counters["attitude_from"] = "ATT" if have_att else "AHR2"
     out.counters["position_from"] = "POS" if have_pos else "AHR2"
     if exc is not None:
-        _stopped_early(conn, out, exc, last_offset)
+        _stopped_early(out, exc, last_offset)
 
 
 # ----------------------------------------------------------------------------- frame times
