@@ -55,6 +55,7 @@ from companion.tracking.resampling import systematic
 MODES = ("fast", "faithful")
 TIE_BREAKS = ("none", "distance")
 TRUNCATE_SIGMAS = 6.0  # mixture terms beyond 6 sigma (< 2e-8 of the peak) are dropped
+EXP_FLOOR = -80.0  # kernel and weight terms below exp(-80) relative to the largest are 0
 DENSE_BLOCK = 1 << 20  # kernel entries per row block of the dense mixture
 SPARSE_AREA_FACTOR = 8.0  # sparse mixture when the cloud box exceeds 8 kernel discs
 
@@ -380,7 +381,8 @@ class RecedingHorizonPlanner:
         means, clw, parent = motion.components(x_old, dt)
         var = motion.variance(dt)
         shift = np.max(log_w, axis=0)
-        wcomp = np.exp(log_w[parent] - shift[None, :]) * np.exp(clw)[:, None]  # (K, U)
+        arg = log_w[parent] - shift[None, :] + clw[:, None]
+        wcomp = np.where(arg < EXP_FLOOR, 0.0, np.exp(np.maximum(arg, EXP_FLOOR)))  # (K, U)
         reach = TRUNCATE_SIGMAS * math.sqrt(var)
         # expected share of pairs within reach ~ (kernel disc) / (cloud box): sparse when small
         box = float(np.prod(np.ptp(x, axis=0)))
@@ -408,10 +410,15 @@ class RecedingHorizonPlanner:
 
     @staticmethod
     def _dense_kernel(x: np.ndarray, means: np.ndarray, var: float) -> np.ndarray:
+        """exp(-d^2 / 2 var), exactly 0 below exp(EXP_FLOOR): no subnormal numbers, which make
+        exp and the float32 product many times slower."""
         centre = means.mean(axis=0)
         a, b = x - centre, means - centre
         d2 = np.sum(a * a, axis=1)[:, None] + np.sum(b * b, axis=1)[None, :] - 2.0 * (a @ b.T)
-        return np.exp((-0.5 / var) * np.maximum(d2, 0.0))
+        arg = (-0.5 / var) * np.maximum(d2, 0.0)
+        out = np.exp(np.maximum(arg, EXP_FLOOR))
+        out[arg < EXP_FLOOR] = 0.0
+        return out
 
 
 def _log_sum_exp_cols(a: np.ndarray) -> np.ndarray:
