@@ -303,20 +303,16 @@ class Replay:
                     f"video {self.video.path}: truncated or unreadable after frame {read} of the "
                     f"{self.video.announced} its container announces"
                 )
-        after = self.counters["frames_after_log"]
-        if after:
-            span = self.telemetry.span_s()
-            self._warn(
-                f"telemetry {self.telemetry.path} ends at t = {span[1]:.2f} s: {after} later "
-                "frame(s) skipped (video longer than the log)"
-            )
-        before = self.counters["frames_before_log"]
-        if before:
-            span = self.telemetry.span_s()
-            self._warn(
-                f"telemetry {self.telemetry.path} starts at t = {span[0]:.2f} s: {before} "
-                "earlier frame(s) skipped"
-            )
+        span = self.telemetry.span_s()
+        for key, text in (
+            ("frames_after_log", f"ends at t = {span[1]:.2f} s: {{n}} later frame(s) skipped "
+             "(video longer than the log)"),
+            ("frames_before_log", f"starts at t = {span[0]:.2f} s: {{n}} earlier frame(s) "
+             "skipped"),
+        ):  # fmt: skip
+            if self.counters[key]:
+                n = self.counters[key]
+                self._warn(f"telemetry {self.telemetry.path} " + text.format(n=n))
         gap = self.counters["frames_in_gap"]
         if gap:
             self._warn(f"{gap} frame(s) skipped in telemetry gaps longer than {self.max_gap_s:g} s")

@@ -265,13 +265,14 @@ def _position(conn) -> int:
     return int(off or 0)
 
 
-def _read_tlog(conn, out: TelemetryLog) -> None:
-    src = None
+def _read_messages(conn, types: list[str], out: TelemetryLog, handle) -> None:
+    """Every message of ``types`` through ``handle(msg, kind)``; a damaged log ends the loop
+    (with a warning saying where), a message with bad fields is counted and skipped."""
     last_offset = 0
     exc: Exception | None = None
     while True:
         try:
-            msg = conn.recv_match(type=TLOG_TYPES)
+            msg = conn.recv_match(type=types)
         except Exception as e:
             exc = e
             break
@@ -279,96 +280,88 @@ def _read_tlog(conn, out: TelemetryLog) -> None:
             break
         kind = msg.get_type()
         out.counters[f"rx_{kind}"] += 1
-        origin = (msg.get_srcSystem(), msg.get_srcComponent())
-        if kind == "HEARTBEAT":
-            continue
-        if kind in ("ATTITUDE", "GLOBAL_POSITION_INT"):
-            if src is None:
-                src = origin
-            if origin != src:
-                out.counters["other_source"] += 1
-                continue
         try:
-            if kind == "ATTITUDE":
-                out.attitude.add(
-                    msg.time_boot_ms / 1000.0,
-                    msg.roll,
-                    msg.pitch,
-                    msg.yaw,
-                    msg.rollspeed,
-                    msg.pitchspeed,
-                    msg.yawspeed,
-                )
-            elif kind == "GLOBAL_POSITION_INT":
-                out.position.add(
-                    msg.time_boot_ms / 1000.0,
-                    msg.lat * 1e-7,
-                    msg.lon * 1e-7,
-                    msg.alt / 1000.0,
-                    msg.relative_alt / 1000.0,
-                    msg.vx / 100.0,
-                    msg.vy / 100.0,
-                    msg.vz / 100.0,
-                )
-            elif kind == "HOME_POSITION" and out.home_source != "HOME_POSITION":
-                out.home = Home(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000.0)
-                out.home_source = "HOME_POSITION"
-            elif kind == "GPS_GLOBAL_ORIGIN" and out.home is None:
-                out.home = Home(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000.0)
-                out.home_source = "GPS_GLOBAL_ORIGIN"
+            used = handle(msg, kind)
         except (AttributeError, TypeError, ValueError) as e:
             out.counters["bad_fields"] += 1
             log.debug("bad %s: %s", kind, e)
             continue
-        last_offset = _position(conn)
+        if used:
+            last_offset = _position(conn)
     _stopped_early(out, exc, last_offset)
 
 
+def _read_tlog(conn, out: TelemetryLog) -> None:
+    src: list[tuple[int, int]] = []  # the (system, component) the pose messages come from
+
+    def handle(msg, kind: str) -> bool:
+        if kind in ("ATTITUDE", "GLOBAL_POSITION_INT"):
+            origin = (msg.get_srcSystem(), msg.get_srcComponent())
+            src[:] = src or [origin]
+            if origin != src[0]:
+                out.counters["other_source"] += 1
+                return False
+        if kind == "ATTITUDE":
+            out.attitude.add(
+                msg.time_boot_ms / 1000.0,
+                msg.roll,
+                msg.pitch,
+                msg.yaw,
+                msg.rollspeed,
+                msg.pitchspeed,
+                msg.yawspeed,
+            )
+        elif kind == "GLOBAL_POSITION_INT":
+            out.position.add(
+                msg.time_boot_ms / 1000.0,
+                msg.lat * 1e-7,
+                msg.lon * 1e-7,
+                msg.alt / 1000.0,
+                msg.relative_alt / 1000.0,
+                msg.vx / 100.0,
+                msg.vy / 100.0,
+                msg.vz / 100.0,
+            )
+        elif kind == "HOME_POSITION" and out.home_source != "HOME_POSITION":
+            out.home = Home(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000.0)
+            out.home_source = "HOME_POSITION"
+        elif kind == "GPS_GLOBAL_ORIGIN" and out.home is None:
+            out.home = Home(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000.0)
+            out.home_source = "GPS_GLOBAL_ORIGIN"
+        else:
+            return False
+        return True
+
+    _read_messages(conn, TLOG_TYPES, out, handle)
+
+
 def _read_dataflash(conn, out: TelemetryLog) -> None:
-    have_att = have_pos = False
     ahr2_att, ahr2_pos = Series("attitude"), Series("position")
-    exc: Exception | None = None
-    last_offset = 0
-    while True:
-        try:
-            msg = conn.recv_match(type=DATAFLASH_TYPES)
-        except Exception as e:
-            exc = e
-            break
-        if msg is None:
-            break
-        kind = msg.get_type()
-        out.counters[f"rx_{kind}"] += 1
-        try:
-            t = msg.TimeUS * 1e-6
-            if kind == "ATT":
-                have_att = True
-                r, p, y = (math.radians(v) for v in (msg.Roll, msg.Pitch, msg.Yaw))
-                out.attitude.add(t, r, p, y, 0.0, 0.0, 0.0)
-            elif kind == "POS":
-                have_pos = True
-                rel = getattr(msg, "RelHomeAlt", math.nan)
-                out.position.add(t, msg.Lat, msg.Lng, msg.Alt, rel, *(math.nan,) * 3)
-            elif kind == "AHR2":
-                r, p, y = (math.radians(v) for v in (msg.Roll, msg.Pitch, msg.Yaw))
-                ahr2_att.add(t, r, p, y, 0.0, 0.0, 0.0)
-                ahr2_pos.add(t, msg.Lat, msg.Lng, msg.Alt, math.nan, *(math.nan,) * 3)
-            elif kind == "ORGN" and out.home is None:
-                out.home = Home(msg.Lat, msg.Lng, msg.Alt)
-                out.home_source = "ORGN"
-        except (AttributeError, TypeError, ValueError) as e:
-            out.counters["bad_fields"] += 1
-            log.debug("bad %s: %s", kind, e)
-            continue
-        last_offset = _position(conn)
-    if not have_att:
+    seen: Counter = Counter()
+
+    def handle(msg, kind: str) -> bool:
+        t = msg.TimeUS * 1e-6
+        if kind in ("ATT", "AHR2"):
+            r, p, y = (math.radians(v) for v in (msg.Roll, msg.Pitch, msg.Yaw))
+            (out.attitude if kind == "ATT" else ahr2_att).add(t, r, p, y, 0.0, 0.0, 0.0)
+        if kind == "POS":
+            rel = getattr(msg, "RelHomeAlt", math.nan)
+            out.position.add(t, msg.Lat, msg.Lng, msg.Alt, rel, *(math.nan,) * 3)
+        elif kind == "AHR2":
+            ahr2_pos.add(t, msg.Lat, msg.Lng, msg.Alt, math.nan, *(math.nan,) * 3)
+        elif kind == "ORGN" and out.home is None:
+            out.home = Home(msg.Lat, msg.Lng, msg.Alt)
+            out.home_source = "ORGN"
+        seen[kind] += 1
+        return True
+
+    _read_messages(conn, DATAFLASH_TYPES, out, handle)
+    if not seen["ATT"]:
         out.attitude = ahr2_att
-    if not have_pos:
+    if not seen["POS"]:
         out.position = ahr2_pos
-    out.counters["attitude_from"] = "ATT" if have_att else "AHR2"
-    out.counters["position_from"] = "POS" if have_pos else "AHR2"
-    if exc is not None:
-        _stopped_early(out, exc, last_offset)
+    out.counters["attitude_from"] = "ATT" if seen["ATT"] else "AHR2"
+    out.counters["position_from"] = "POS" if seen["POS"] else "AHR2"
 
 
 # ----------------------------------------------------------------------------- frame times
@@ -465,7 +458,10 @@ class VideoReader:
             raise UserError(f"--video {self.path}: file not found")
         self.cap = cv2.VideoCapture(str(self.path))
         if not self.cap.isOpened():
-            raise UserError(f"--video {self.path}: OpenCV cannot open it as a video")
+            raise UserError(
+                f"--video {self.path}: OpenCV cannot open it as a video (not a video, damaged, "
+                "or an MP4 cut before its index was written)"
+            )
         self.fps = float(self.cap.get(cv2.CAP_PROP_FPS) or 0.0)
         count = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
         self.announced = count if count > 0 else None

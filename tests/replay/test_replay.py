@@ -303,18 +303,41 @@ def test_duplicate_messages_from_two_links_are_not_jumps() -> None:
 
 # ---------------------------------------------------------------- damaged video / frames
 def test_truncated_video_is_processed_up_to_where_it_ends(
-    dataset, work: Path, tmp_path: Path, capsys
+    dataset, work: Path, tmp_path: Path
 ) -> None:
+    """A cut AVI (MJPG; its header announces the frame count) is read up to the cut."""
+    import cv2
+
+    cap = cv2.VideoCapture(str(work / "camera.mp4"))
+    avi = work / "camera.avi"
+    writer = cv2.VideoWriter(str(avi), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (640, 480))
+    for _ in range(150):
+        ok, image = cap.read()
+        assert ok
+        writer.write(image)
+    writer.release()
+    cap.release()
+    data = avi.read_bytes()
+    cut = work / "cut.avi"
+    cut.write_bytes(data[: int(len(data) * 0.6)])
+    rc, s = replay(dataset, tmp_path / "o", video=cut)
+    assert rc == 0
+    assert 80 <= s["frames_read"] < 150 and s["video_frames_announced"] == 150
+    assert s["frames_processed"] == s["frames_read"]
+    n = s["frames_read"]
+    assert any(f"truncated or unreadable after frame {n} of the 150" in w for w in s["warnings"])
+    assert any(f"ends at frame {n}" in w for w in s["warnings"])  # before the frames file
+
+
+def test_truncated_mp4_is_one_clear_error(dataset, work: Path, tmp_path: Path, capsys) -> None:
+    """OpenCV's MP4 keeps its index at the end: a cut one cannot be opened, and says so."""
     data = (work / "camera.mp4").read_bytes()
     cut = work / "cut.mp4"
     cut.write_bytes(data[: len(data) // 2])
-    rc, s = replay(dataset, tmp_path / "o", video=cut)
-    if rc == 2:  # the container index is at the end: OpenCV cannot open it at all
-        assert str(cut) in one_line_error(capsys)
-        return
-    assert rc == 0
-    assert s["frames_read"] < 400
-    assert any("ends at frame" in w or "truncated" in w for w in s["warnings"]), s["warnings"]
+    rc, _ = replay(dataset, tmp_path / "o", video=cut)
+    assert rc == 2
+    line = one_line_error(capsys)
+    assert str(cut) in line and "OpenCV cannot open" in line
 
 
 def test_video_longer_than_frames_file(dataset, work: Path, tmp_path: Path) -> None:
