@@ -406,13 +406,22 @@ def read_results(path: Path) -> dict[str, dict[str, Any]]:
 
 
 class ResultWriter:
-    """Appends one complete JSON line per result with a single write on an O_APPEND descriptor."""
+    """Appends one complete JSON line per result with a single write on an O_APPEND descriptor.
+    Holds an exclusive lock on the file: a second campaign on the same directory is refused
+    (it would run the same unfinished runs again)."""
 
     def __init__(self, path: Path) -> None:
+        import fcntl
+
         try:
             self.fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
         except OSError as exc:
             raise UserError(f"{path}: cannot write: {exc.strerror}") from None
+        try:
+            fcntl.flock(self.fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(self.fd)
+            raise UserError(f"{path}: another campaign is writing it") from None
 
     def append(self, record: dict[str, Any]) -> None:
         line = (json.dumps(record, allow_nan=False, separators=(",", ":")) + "\n").encode()
@@ -592,16 +601,16 @@ def run_campaign(
     except OSError as exc:
         raise UserError(f"--out {out}: cannot create directory: {exc.strerror}") from None
     path = out / RESULTS
-    done = read_results(path)
-    wanted = {r.id for r in campaign.runs}
-    todo = sorted((r for r in campaign.runs if r.id not in done), key=lambda r: -r.work())
-    skipped = len(campaign.runs) - len(todo)
+    writer = ResultWriter(path)  # first: the lock, then the read (which may cut a partial line)
     failed: list[tuple[str, str]] = []
-    if todo:
-        writer = ResultWriter(path)
-        bar = Progress(len(campaign.runs), skipped, progress)
-        try:
+    try:
+        done = read_results(path)
+        todo = sorted((r for r in campaign.runs if r.id not in done), key=lambda r: -r.work())
+        skipped = len(campaign.runs) - len(todo)
+        if todo:
+            bar = Progress(len(campaign.runs), skipped, progress)
             with contextlib.ExitStack() as stack:
+                stack.callback(bar.close)
                 ex = executor or stack.enter_context(open_executor(kind, workers, scheduler))
                 futures: dict[Future[dict[str, Any]], RunSpec] = {
                     ex.submit(execute, r): r for r in todo
@@ -621,10 +630,10 @@ def run_campaign(
                     if on_result is not None:
                         on_result(rec)
                     bar.update(True)
-        finally:
-            bar.close()
-            writer.close()
+    finally:
+        writer.close()
     records = [done[r.id] for r in campaign.runs if r.id in done]
+    wanted = {r.id for r in campaign.runs}
     foreign = sum(rid not in wanted for rid in done)
     return CampaignOutcome(
         records, len(todo) - len(failed), skipped, failed, foreign, time.monotonic() - t0

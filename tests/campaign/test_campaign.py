@@ -387,3 +387,16 @@ def test_workers_run_blas_single_threaded(monkeypatch, kind):
         seen = [ex.submit(os.getenv, name).result(timeout=60) for name in BLAS_ENV]
     assert seen == ["1"] * len(BLAS_ENV)
     assert os.environ["OPENBLAS_NUM_THREADS"] == "4"  # the caller's own setting is left alone
+
+
+def test_a_second_campaign_on_the_same_directory_is_refused(tmp_path):
+    from camera.config import UserError
+
+    path = tmp_path / "results.jsonl"
+    first = ResultWriter(path)
+    try:
+        with pytest.raises(UserError, match="another campaign is writing it"):
+            ResultWriter(path)
+    finally:
+        first.close()
+    ResultWriter(path).close()  # free again once the first has finished
