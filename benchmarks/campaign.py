@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, help="write the JSON here")
     ap.add_argument("--runs", type=int, default=12, help="runs per measurement")
-    ap.add_argument("--duration-s", type=float, default=30.0, help="sim time per run")
+    ap.add_argument("--duration-s", type=float, default=60.0, help="sim time per run")
     ap.add_argument("--repeats", type=int, default=1, help="alternations of 1 and 2 workers")
     ap.add_argument("--executor", choices=("local", "dask"), default="local")
     args = ap.parse_args(argv)
