@@ -73,6 +73,32 @@ class Progress:
             self.stream.flush()
 
 
+class BackgroundWriter:
+    """Encodes overlay frames on its own thread (OpenCV releases the GIL while encoding), so the
+    tracker loop does not wait for the MP4 encoder; a bounded queue keeps memory flat."""
+
+    def __init__(self, writer, depth: int = 8) -> None:
+        import queue
+        import threading
+
+        self.writer = writer
+        self._q: queue.Queue = queue.Queue(maxsize=depth)
+        self._thread = threading.Thread(target=self._run, name="overlay", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while (image := self._q.get()) is not None:
+            self.writer.write(image)
+
+    def write(self, image: np.ndarray) -> None:
+        self._q.put(image)
+
+    def release(self) -> None:
+        self._q.put(None)
+        self._thread.join(timeout=60.0)
+        self.writer.release()
+
+
 class Replay:
     """One `companion replay`: inputs, the shared tracker, the outputs."""
 
@@ -223,12 +249,13 @@ class Replay:
 
         cam = self.cfg.camera
         path = str(self.out / "overlay.mp4")
-        self.overlay = cv2.VideoWriter(
+        writer = cv2.VideoWriter(
             path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (cam.width, cam.height)
         )
-        if not self.overlay.isOpened():
+        if not writer.isOpened():
             self._warn(f"{path}: cannot open the overlay video writer")
-            self.overlay = None
+            return
+        self.overlay = BackgroundWriter(writer)
 
     # -- the loop -------------------------------------------------------------------------
     def run(self) -> dict:

@@ -117,10 +117,10 @@ def dataset(tmp_path_factory) -> Dataset:
     assert rc == 0, (d / "flightsim.log").read_text()[-2000:]
     cfg = d / "fast.toml"
     text = SCENARIO.read_text()
-    assert "particles = 1000" in text
-    cfg.write_text(text.replace("particles = 1000", "particles = 400"))
+    assert "particles = 500" in text
+    cfg.write_text(text.replace("particles = 500", "particles = 400"))
     tiny = d / "tiny.toml"
-    tiny.write_text(text.replace("particles = 1000", "particles = 100"))
+    tiny.write_text(text.replace("particles = 500", "particles = 100"))
     mp_tlog = d / "mavproxy" / "mavproxy.tlog"
     return Dataset(
         d,
