@@ -30,6 +30,7 @@ from pymavlink import mavutil
 
 from camera.config import UserError
 from camera.geodesy import Home, ned_to_geodetic
+from camera.signing import RateLimitedWarning, install_signing
 
 if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pymavlink imported earlier as MAVLink 1
     os.environ["MAVLINK20"] = "1"
@@ -280,6 +281,9 @@ class MavlinkEndpoint:
         self.heading_target: tuple[float, float] | None = None  # (heading rad, lateral accel)
         self._after_ack: list[str] = []
         self.signing_key = signing_key
+        self._unsigned_warning = RateLimitedWarning(
+            log, "unsigned, wrongly signed or replayed MAVLink packets"
+        )
         self.unix_base_s = time.time()  # SYSTEM_TIME unix time = wall clock at start + sim time
         self.links: list[Link] = []
         for i, url in enumerate(urls):
@@ -316,12 +320,7 @@ class MavlinkEndpoint:
         if self.tlog is not None:
             conn.mav.set_send_callback(self._log_sent)
         if self.signing_key is not None:
-            conn.setup_signing(
-                self.signing_key,
-                sign_outgoing=True,
-                allow_unsigned_callback=lambda mav, msg_id: False,
-                link_id=index,
-            )
+            install_signing(conn, self.signing_key, link_id=index)
         log.info("MAVLink link %d: %s", index, url)
         return Link(index, url, conn)
 
@@ -365,6 +364,7 @@ class MavlinkEndpoint:
         if kind == "BAD_DATA":
             if "signature" in str(getattr(msg, "reason", "")).lower():
                 self.stats.rejected_signature += 1
+                self._unsigned_warning.note(f"link {link.index}")
             else:
                 self.stats.bad_packets += 1
             return

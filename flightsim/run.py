@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from camera.config import UserError
+from camera.signing import load_signing_key
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +134,6 @@ def run_command(args: argparse.Namespace) -> int:
     from flightsim.mavlink_endpoint import MavlinkEndpoint
     from flightsim.recording import TlogWriter, TruthWriter, VideoRecorder, truth_record
     from flightsim.scenario import load_scenario
-    from flightsim.signing import load_signing_key
     from flightsim.sim import Simulation
 
     scenario = load_scenario(args.scenario)

@@ -26,10 +26,11 @@ import numpy as np
 from camera.config import UserError
 from camera.geodesy import Home, ned_to_geodetic
 from camera.runlog import JsonlWriter, make_run_dir, versions, write_json
+from camera.signing import load_signing_key
 from companion.app.config import CompanionConfig, load_companion_config
 from companion.app.tracker_loop import FrameResult, FrameTracker
 from companion.link.engagement import Engagement
-from companion.link.mavlink_link import AutopilotLink, load_signing_key
+from companion.link.mavlink_link import AutopilotLink
 from companion.planning.platform import CoordinatedTurn, PlatformState, bank_angle
 from companion.planning.proportional import ProportionalController
 from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig

@@ -26,6 +26,7 @@ from pymavlink import mavutil
 
 from camera.config import UserError
 from camera.geodesy import Home, geodetic_to_ned
+from camera.signing import install_signing
 from companion.link.clock import ClockMap
 from companion.link.pose_history import PoseHistory
 from companion.link.profiles import AutopilotProfile, profile_for
@@ -35,27 +36,6 @@ mavlink = mavutil.mavlink
 
 COMPANION_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 STREAMED = {"ATTITUDE": 30, "GLOBAL_POSITION_INT": 33}
-
-
-def load_signing_key(path: str | Path) -> bytes:
-    """A 32-byte key file, or a passphrase hashed with SHA-256 (as MAVProxy `signing setup`)."""
-    import hashlib
-    import stat
-
-    p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise UserError(f"{p}: cannot read signing key: {exc.strerror}") from None
-    mode = p.stat().st_mode
-    if mode & (stat.S_IRGRP | stat.S_IROTH):
-        log.warning("%s: signing key is readable by others (chmod 600 %s)", p, p)
-    if len(raw) == 32:
-        return raw
-    text = raw.decode("utf-8", errors="replace").strip()
-    if not text:
-        raise UserError(f"{p}: signing key file is empty")
-    return hashlib.sha256(text.encode("utf-8")).digest()
 
 
 @dataclass
@@ -131,7 +111,7 @@ class AutopilotLink:
         if self.tlog_path is not None:
             self._conn.setup_logfile(str(self.tlog_path), mode="wb")
         if self.signing_key is not None:
-            self._conn.setup_signing(self.signing_key, sign_outgoing=True)
+            install_signing(self._conn, self.signing_key)
         deadline = self.clock() + wait_s
         next_hb = 0.0
         while self.clock() < deadline:

@@ -198,7 +198,7 @@ def test_protocols_over_udp_and_tcp(sitl) -> None:
 def test_signing_rejects_unsigned_and_wrongly_signed(sitl, tmp_path) -> None:
     key_file = tmp_path / "key.txt"
     key_file.write_text("a passphrase for the test\n")
-    from flightsim.signing import load_signing_key
+    from camera.signing import load_signing_key
 
     key = load_signing_key(key_file)
     port = free_port()

@@ -10,6 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from camera.config import UserError
+from camera.signing import load_signing_key
 from flightsim.mavlink_endpoint import (
     Link,
     arduplane_base_mode,
@@ -19,7 +20,6 @@ from flightsim.mavlink_endpoint import (
     quaternion_from_euler,
     read_attitude_target,
 )
-from flightsim.signing import load_signing_key
 
 angles = st.floats(-1.4, 1.4)
 
