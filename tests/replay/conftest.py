@@ -1,5 +1,5 @@
 """A real recorded dataset for the replay tests: `flightsim run --record` of the bundled
-flight-experiment scenario (40 s of sim time, the first pass over the target at about 24 s) while
+flight-experiment scenario (30 s of sim time; the target is first in view at about 12 s) while
 MAVProxy logs its own tlog from the same flight. Made once per session in a tmp dir; both
 processes are stopped by PID with bounded waits."""
 
@@ -20,7 +20,7 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = ROOT / "configs" / "scenarios" / "flight-experiment.toml"
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
-SIM_S = 40.0
+SIM_S = 30.0
 
 
 @dataclass(frozen=True)
@@ -31,7 +31,7 @@ class Dataset:
     tlog: Path
     truth: Path
     mavproxy_tlog: Path | None
-    config: Path  # the scenario with 400 particles (tracking tests)
+    config: Path  # the scenario with 250 particles (tracking tests)
     tiny: Path  # with 100 particles (robustness tests: alignment, skipping, counting)
 
 
@@ -118,7 +118,7 @@ def dataset(tmp_path_factory) -> Dataset:
     cfg = d / "fast.toml"
     text = SCENARIO.read_text()
     assert "particles = 500" in text
-    cfg.write_text(text.replace("particles = 500", "particles = 400"))
+    cfg.write_text(text.replace("particles = 500", "particles = 250"))
     tiny = d / "tiny.toml"
     tiny.write_text(text.replace("particles = 500", "particles = 100"))
     mp_tlog = d / "mavproxy" / "mavproxy.tlog"

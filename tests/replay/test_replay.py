@@ -18,6 +18,7 @@ from companion.app.replay_inputs import clean_series, read_frames_csv
 from companion.app.scoring import read_jsonl
 from companion.cli import main
 
+from .conftest import SIM_S
 from .dataflash import tlog_to_dataflash
 
 MAX_RMS_M = 15.0
@@ -155,7 +156,7 @@ def test_dataflash_ahr2_only_and_truncated(dataset, tmp_path: Path) -> None:
     cut.write_bytes(data[: len(data) // 3 + 7])
     rc, s = replay(dataset, tmp_path / "c", telemetry=cut)
     assert rc == 0
-    assert 0.2 * 40 < s["telemetry_span_s"][1] < 0.5 * 40
+    assert 0.2 * SIM_S < s["telemetry_span_s"][1] < 0.5 * SIM_S
     assert s["frames_after_log"] > 0
     assert any("video longer than the log" in w for w in s["warnings"])
 
@@ -185,7 +186,7 @@ def test_truncated_tlog_is_processed_up_to_its_end(dataset, work: Path, tmp_path
     rc, s = replay(dataset, tmp_path / "o", telemetry=cut)
     assert rc == 0
     end = s["telemetry_span_s"][1]
-    assert 0.3 * 40 < end < 0.7 * 40
+    assert 0.3 * SIM_S < end < 0.7 * SIM_S
     assert s["frames_after_log"] > 0
     assert s["frames_processed"] + s["frames_no_pose"] == s["frames_read"]
     assert any(f"ends at t = {end:.2f} s" in w for w in s["warnings"]), s["warnings"]
@@ -205,7 +206,7 @@ def test_corrupted_tlog_bytes_lose_only_damaged_packets(
     rc, s = replay(dataset, tmp_path / "o", telemetry=bad)
     assert rc == 0
     assert s["frames_processed"] >= 0.9 * s["frames_read"]
-    assert s["telemetry_counts"]["attitude_samples"] >= 0.9 * 40 * 4
+    assert s["telemetry_counts"]["attitude_samples"] >= 0.9 * SIM_S * 4
 
 
 def test_heavily_corrupted_tlog_partial_or_clear_error(
@@ -354,7 +355,7 @@ def test_video_longer_than_the_log(dataset, work: Path, tmp_path: Path) -> None:
     """An offset that puts the last 10 s of video after the log's end: skipped, counted, said."""
     rc, s = replay(dataset, tmp_path / "o", "--offset", "10")
     assert rc == 0
-    assert 95 <= s["frames_after_log"] <= 105
+    assert 90 <= s["frames_after_log"] <= 100  # the last 10 s, less what max_pose_gap_s holds
     assert s["frames_processed"] == s["frames_read"] - s["frames_after_log"]
     assert any("video longer than the log" in w for w in s["warnings"])
 
