@@ -116,6 +116,8 @@ class EndpointStats:
     commands_unsupported: int = 0
     attitude_targets: int = 0
     attitude_targets_ignored: int = 0
+    attitude_targets_invalid: int = 0  # non-finite or non-unit quaternion
+    input_deferred: int = 0  # services that left input waiting (time budget spent)
     by_type: dict[str, int] = field(default_factory=dict)
 
 
@@ -216,6 +218,7 @@ class Link:
         self.intervals: dict[str, float | None] = {}
         self.next_due: dict[str, float] = {}
         self.group_hz: dict[str, float] = {}
+        self.param_cursor: int | None = None  # next parameter of a PARAM_REQUEST_LIST to send
         for name, (_, _msgs, hz) in STREAM_GROUPS.items():
             self.set_group_rate(name, hz, now_s=0.0)
         for msg, interval in FIXED_DEFAULTS.items():
@@ -341,10 +344,19 @@ class MavlinkEndpoint:
     def time_boot_ms(self) -> int:
         return round(self.sim.time_s * 1000.0) & 0xFFFFFFFF
 
-    def service(self, max_messages: int = 500) -> None:
-        """Receive and act on what is waiting on every link, then send what is due now."""
+    def service(self, max_messages: int = 500, budget_s: float = 0.004) -> None:
+        """Receive and act on what is waiting on every link, then send what is due now.
+
+        Reading stops after ``max_messages`` per link or ``budget_s`` of wall time per link
+        (what is left waits in the socket, and a flood beyond it is dropped by the kernel), so
+        a flood of input cannot starve the autopilot loop and its telemetry.
+        """
         for link in self.links:
+            start = time.monotonic()
             for _ in range(max_messages):
+                if time.monotonic() - start > budget_s:
+                    self.stats.input_deferred += 1
+                    break
                 try:
                     msg = link.conn.recv_msg()
                 except (OSError, mavlink.MAVError) as exc:
@@ -358,6 +370,7 @@ class MavlinkEndpoint:
         for link in self.links:
             for name in link.due(now):
                 self._send_named(link, name)
+            self._send_param_batch(link)
 
     def _dispatch(self, link: Link, msg: Any) -> None:
         kind = msg.get_type()
@@ -613,10 +626,21 @@ class MavlinkEndpoint:
         )
 
     def _on_param_list(self, link: Link, msg: Any) -> None:
+        """Queue the whole table; sent a batch per service (a repeated request restarts it,
+        like ArduPilot's queued parameter sending: a flood of requests costs no more)."""
         if not self._for_us(msg):
             return
-        for name in self._param_order:
+        link.param_cursor = 0
+
+    PARAMS_PER_SERVICE: ClassVar[int] = 12
+
+    def _send_param_batch(self, link: Link) -> None:
+        if link.param_cursor is None:
+            return
+        stop = min(link.param_cursor + self.PARAMS_PER_SERVICE, len(self._param_order))
+        for name in self._param_order[link.param_cursor : stop]:
             self._send(link, self._param_value(self.params[name]))
+        link.param_cursor = None if stop >= len(self._param_order) else stop
 
     def _on_param_read(self, link: Link, msg: Any) -> None:
         if not self._for_us(msg):
@@ -720,7 +744,12 @@ class MavlinkEndpoint:
         if int(ap.mode) != GUIDED:
             self.stats.attitude_targets_ignored += 1
             return
-        fields = read_attitude_target(msg.type_mask, msg.q, msg.thrust)
+        q = [float(v) for v in msg.q]
+        if not all(math.isfinite(v) for v in q) or abs(math.fsum(v * v for v in q) - 1.0) > 0.1:
+            self.stats.attitude_targets_invalid += 1  # not a rotation: never reaches the loops
+            self.stats.attitude_targets_ignored += 1
+            return
+        fields = read_attitude_target(msg.type_mask, q, msg.thrust)
         if "roll" not in fields:
             self.stats.attitude_targets_ignored += 1
             return
@@ -764,7 +793,12 @@ class MavlinkEndpoint:
             self.stats.commands_unsupported += 1
             result = mavlink.MAV_RESULT_UNSUPPORTED
         else:
-            result = handler(self, link, p, is_int, msg)
+            try:
+                result = handler(self, link, p, is_int, msg)
+            except (ValueError, OverflowError):  # int(NaN), int(inf): absurd parameters
+                self.stats.bad_packets += 1
+                self._after_ack = []
+                result = mavlink.MAV_RESULT_DENIED
         self._send(
             link,
             mavlink.MAVLink_command_ack_message(
@@ -843,6 +877,8 @@ class MavlinkEndpoint:
         if name is None or not hasattr(self, "_msg_" + name.lower()):
             return mavlink.MAV_RESULT_FAILED
         interval_us = float(p[1])
+        if not math.isfinite(interval_us):
+            return mavlink.MAV_RESULT_DENIED  # a NaN interval would stop the stream for good
         if interval_us == 0:
             interval = link.default_interval(name)
         elif interval_us < 0:

@@ -285,6 +285,8 @@ def _summary(args, scenario, seed, sim, endpoint, frames, recorder, pacing) -> d
             "commands_unsupported": st.commands_unsupported,
             "attitude_targets": st.attitude_targets,
             "attitude_targets_ignored": st.attitude_targets_ignored,
+            "attitude_targets_invalid": st.attitude_targets_invalid,
+            "input_deferred": st.input_deferred,
             "signing": endpoint.signing_key is not None,
             "autopilot_targets_accepted": sim.autopilot.targets_accepted,
             "autopilot_targets_ignored": sim.autopilot.targets_ignored,
