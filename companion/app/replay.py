@@ -222,7 +222,7 @@ class Replay:
     def _figure_panels(self, res: FrameResult, pose: Pose, image: np.ndarray, before: int) -> None:
         n_det = self.tracker.counters["detections"]
         ps = self.tracker.pf.particles
-        track = [s["uav"] for s in self.track]
+        track = len(self.track)
         if n_det == 0:
             self.fig_before = snapshot("before the first detection", res.time_s, ps, pose, track, 0)
         elif before == 0:
@@ -268,8 +268,9 @@ class Replay:
         size_checked = False
         last_t: float | None = None
         stopped_by_frames_file = False
+        frames = self.video.frames()
         try:
-            for i, image in self.video.frames():
+            for i, image in frames:
                 wall_read = time.perf_counter()
                 if not size_checked:
                     self._check_size(image)
@@ -291,6 +292,7 @@ class Replay:
                 speed = (t - t_first) / elapsed if elapsed > 0 else None
                 progress.update(i + 1, t, speed)
         finally:
+            frames.close()  # stops the decoder thread before the capture is released
             progress.close()
             self.video.close()
             self.steps.close()
@@ -454,6 +456,7 @@ class Replay:
             self.fig_raw,
             self.fig_raw_title,
             [self.fig_before, self.fig_first, self.fig_many],
+            np.array([s["uav"] for s in self.track]),
             self.cfg.roads,
             self.cfg.camera,
         )

@@ -20,18 +20,18 @@ from companion.tracking.particles import ParticleSet
 
 @dataclass(frozen=True)
 class DensitySnapshot:
-    """The particle set at one frame, with the pose then and the UAV track up to then."""
+    """The particle set at one frame, with the pose then and how many track points precede it."""
 
     title: str
     time_s: float
     particles: ParticleSet
     pose: Pose
-    track_ne: np.ndarray  # (M, 2) UAV north/east so far
+    track_len: int  # the UAV track up to this frame is track_ne[:track_len]
     detections: int
 
 
 def snapshot(
-    title: str, time_s: float, ps: ParticleSet, pose: Pose, track_ne: list, detections: int
+    title: str, time_s: float, ps: ParticleSet, pose: Pose, track_len: int, detections: int
 ) -> DensitySnapshot:
     """A copy (the filter replaces its set; the copy keeps this moment)."""
     return DensitySnapshot(
@@ -39,12 +39,14 @@ def snapshot(
         float(time_s),
         ParticleSet(ps.positions.copy(), ps.log_weights.copy()),
         pose,
-        np.asarray(track_ne, float).reshape(-1, 2),
+        int(track_len),
         int(detections),
     )
 
 
-def _density(ax, snap: DensitySnapshot, roads: RoadNetwork, camera: CameraModel) -> None:
+def _density(
+    ax, snap: DensitySnapshot, track_ne: np.ndarray, roads: RoadNetwork, camera: CameraModel
+) -> None:
     for road in roads.roads:
         pts = np.vstack([road.points, road.points[:1]]) if road.closed else road.points
         ax.plot(pts[:, 1], pts[:, 0], color="0.75", lw=3, zorder=0)
@@ -52,8 +54,9 @@ def _density(ax, snap: DensitySnapshot, roads: RoadNetwork, camera: CameraModel)
     order = np.argsort(w)  # heaviest drawn last
     pos = snap.particles.positions[order]
     ax.scatter(pos[:, 1], pos[:, 0], s=4, c=w[order], cmap="viridis", zorder=2)
-    if len(snap.track_ne):
-        ax.plot(snap.track_ne[:, 1], snap.track_ne[:, 0], "b-", lw=0.8, zorder=1)
+    track = track_ne[: snap.track_len]
+    if len(track):
+        ax.plot(track[:, 1], track[:, 0], "b-", lw=0.8, zorder=1)
     fp = camera.footprint(snap.pose)
     if not fp.empty:
         poly = np.vstack([fp.polygon, fp.polygon[:1]])
@@ -75,10 +78,12 @@ def plot_figure10(
     raw_rgb: np.ndarray | None,
     raw_title: str,
     panels: list[DensitySnapshot | None],
+    track_ne: np.ndarray,
     roads: RoadNetwork,
     camera: CameraModel,
 ) -> None:
-    """Write the 2 x 2 figure; a missing panel (e.g. never detected) is drawn as a note."""
+    """Write the 2 x 2 figure (``track_ne`` (M, 2): the UAV's north/east at every processed
+    frame); a missing panel (e.g. never detected) is drawn as a note."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -97,7 +102,7 @@ def plot_figure10(
             ax.text(0.5, 0.5, "not reached in this replay", ha="center", va="center")
             ax.set_axis_off()
         else:
-            _density(ax, snap, roads, camera)
+            _density(ax, snap, np.asarray(track_ne, float).reshape(-1, 2), roads, camera)
     fig.suptitle("Flight experiment replay (cf. Figure 10)")
     fig.tight_layout()
     fig.savefig(path, dpi=100)

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import logging
 import math
+import queue
+import threading
 from collections import Counter
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -467,18 +469,40 @@ class VideoReader:
         self.announced = count if count > 0 else None
         self.read_count = 0
 
-    def frames(self) -> Iterator[tuple[int, np.ndarray]]:
-        while True:
+    def _decode(self, out: queue.Queue, stop: threading.Event) -> None:
+        """Decode ahead on a thread (OpenCV releases the GIL), None at the end."""
+        n = 0
+        while not stop.is_set():
             try:
                 ok, image = self.cap.read()
             except Exception as exc:
-                log.warning("%s: read failed at frame %d: %s", self.path, self.read_count, exc)
+                log.warning("%s: read failed at frame %d: %s", self.path, n, exc)
+                ok, image = False, None
+            item = image if ok and image is not None else None
+            while not stop.is_set():
+                try:
+                    out.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            if item is None:
                 return
-            if not ok or image is None:
-                return
-            i = self.read_count
-            self.read_count += 1
-            yield i, image
+            n += 1
+
+    def frames(self, prefetch: int = 8) -> Iterator[tuple[int, np.ndarray]]:
+        """(index, BGR image) of every readable frame, in order, decoded ``prefetch`` ahead."""
+        q: queue.Queue = queue.Queue(maxsize=prefetch)
+        stop = threading.Event()
+        worker = threading.Thread(target=self._decode, args=(q, stop), name="video", daemon=True)
+        worker.start()
+        try:
+            while (image := q.get()) is not None:
+                i = self.read_count
+                self.read_count += 1
+                yield i, image
+        finally:
+            stop.set()
+            worker.join(timeout=10.0)
 
     def close(self) -> None:
         self.cap.release()
