@@ -262,7 +262,10 @@ class Replay:
         fps = self.video.fps or self.frames.fps or 10.0
         if not self.args.no_overlay:
             self._open_overlay(fps)
-        progress = Progress(self.video.announced)
+        total = self.video.announced
+        if self.frames.times_s is not None:
+            total = min(total or len(self.frames), len(self.frames))
+        progress = Progress(total)
         wall0 = time.perf_counter()
         t_first: float | None = None
         size_checked = False
