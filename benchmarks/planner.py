@@ -5,7 +5,8 @@ each for a spread cloud (the uniform 300 m x 200 m prior of Simulation 2) and a 
 tracked target, a few metres across, ahead of the aircraft). Prints and optionally writes JSON:
 ``{"fast": {"spread": {"500": {"p50_ms", "p95_ms"}, ...}, "tight": {...}}, "faithful": {...}}``.
 
-Usage: ``benchmarks/planner.py --json out/bench/planner.json [--repeats 15] [--faithful-repeats 3]``
+Usage: ``benchmarks/planner.py --json out/bench/planner.json [--repeats 15] [--large-repeats 5]
+[--faithful-repeats 3]``. The machine's load average is recorded beside the figures.
 """
 
 from __future__ import annotations
@@ -61,7 +62,8 @@ def time_plans(planner: RecedingHorizonPlanner, pts: np.ndarray, repeats: int) -
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--json", type=Path, help="write the JSON here")
-    ap.add_argument("--repeats", type=int, default=15, help="timed plans per fast case")
+    ap.add_argument("--repeats", type=int, default=15, help="timed plans per fast case at 500")
+    ap.add_argument("--large-repeats", type=int, default=5, help="timed plans above 500 particles")
     ap.add_argument("--faithful-repeats", type=int, default=3, help="timed faithful plans")
     ap.add_argument("--sizes", type=int, nargs="+", default=[500, 2000, 5000])
     args = ap.parse_args(argv)
@@ -74,16 +76,18 @@ def main(argv: list[str] | None = None) -> int:
     platform = CoordinatedTurn(0.2)
     rng = np.random.default_rng(42)
     out: dict = {"fast": {"spread": {}, "tight": {}}, "faithful": {"spread": {}, "tight": {}}}
+    out["load_average_start"] = list(os.getloadavg())
     fast = RecedingHorizonPlanner(platform, motion, sensor, RhcConfig())
     faithful = RecedingHorizonPlanner(platform, motion, sensor, RhcConfig(mode="faithful"))
     for n in args.sizes:
         for name, pts in clouds(n, rng).items():
-            out["fast"][name][str(n)] = time_plans(fast, pts, args.repeats)
+            reps = args.repeats if n <= 500 else args.large_repeats
+            out["fast"][name][str(n)] = time_plans(fast, pts, reps)
             print(f"fast {name} {n}: {out['fast'][name][str(n)]}", file=sys.stderr)
     for name, pts in clouds(500, rng).items():
         out["faithful"][name]["500"] = time_plans(faithful, pts, args.faithful_repeats)
         print(f"faithful {name} 500: {out['faithful'][name]['500']}", file=sys.stderr)
-    out["load_average"] = list(os.getloadavg())
+    out["load_average_end"] = list(os.getloadavg())
     out["cpu_count"] = os.cpu_count()
     text = json.dumps(out, indent=2)
     print(text)
