@@ -8,8 +8,10 @@ last result. 1 and 2 workers alternate ``--repeats`` times; the load average is 
 each measurement (other jobs on the machine lower the 2-worker figure most).
 
 JSON: ``{"executor", "runs", "duration_s", "cpu_count", "measurements": [{"workers", "wall_s",
-"runs_per_s", "mean_run_s", "load_before", "load_after"}, ...], "runs_per_s_1", "runs_per_s_2"
-(medians), "speedup_2_over_1", "identical_results"}``.
+"runs_per_s", "mean_run_s", "mean_run_cpu_s", "cores_used", "load_before", "load_after"}, ...],
+"runs_per_s_1", "runs_per_s_2" (medians), "speedup_2_over_1", "identical_results"}``.
+``cores_used`` (CPU seconds of the runs per wall second) tells a busy machine (the workers got
+less than ``workers`` cores) from contention inside the runs (``mean_run_cpu_s`` grows with 2).
 
 Usage: ``benchmarks/campaign.py --json out/bench/campaign.json [--runs 12] [--repeats 1]
 [--executor local|dask]``
@@ -60,6 +62,9 @@ def measure(campaign, kind: str, workers: int) -> tuple[dict, list[dict]]:
         "wall_s": outcome.wall_s,
         "runs_per_s": n / outcome.wall_s,
         "mean_run_s": statistics.fmean(r["wall_s"] for r in outcome.records),
+        "mean_run_cpu_s": statistics.fmean(r["cpu_s"] for r in outcome.records),
+        # CPU seconds of the runs per wall second: the cores the workers actually got
+        "cores_used": sum(r["cpu_s"] for r in outcome.records) / outcome.wall_s,
         "load_before": load_before,
         "load_after": os.getloadavg()[0],
     }
@@ -81,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
             row, recs = measure(campaign, args.executor, workers)
             rows.append(row)
             print(json.dumps(row), file=sys.stderr)
-            strip = [{k: v for k, v in r.items() if k != "wall_s"} for r in recs]
+            strip = [{k: v for k, v in r.items() if k not in ("wall_s", "cpu_s")} for r in recs]
             results.setdefault(workers, strip)
     r1 = statistics.median(r["runs_per_s"] for r in rows if r["workers"] == 1)
     r2 = statistics.median(r["runs_per_s"] for r in rows if r["workers"] == 2)

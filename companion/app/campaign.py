@@ -345,11 +345,11 @@ def load_campaign(path: str | Path) -> Campaign:
 
 
 def execute(run: RunSpec) -> dict[str, Any]:
-    """Run one grid point; the JSON record of its result (everything but ``wall_s`` is a function
-    of the run's description)."""
+    """Run one grid point; the JSON record of its result (everything but ``wall_s`` and ``cpu_s``
+    is a function of the run's description)."""
     from companion.app.sim_experiments import run_one
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     runlog, metrics = run_one(
         run.experiment,
         run.experiment.controllers[0],
@@ -370,6 +370,7 @@ def execute(run: RunSpec) -> dict[str, Any]:
         "steps": len(runlog.time_s),
         "final_entropy": runlog.entropy[-1] if runlog.entropy else None,
         "wall_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - c0,
         "config": run.describe(),
     }
 

@@ -74,8 +74,8 @@ def by_id(recs: list[dict]) -> dict[str, dict]:
 
 
 def result_part(rec: dict) -> dict:
-    """Everything a run produced except its wall time."""
-    return {k: v for k, v in rec.items() if k != "wall_s"}
+    """Everything a run produced except its wall and CPU time."""
+    return {k: v for k, v in rec.items() if k not in ("wall_s", "cpu_s")}
 
 
 # ---------------------------------------------------------------------------------------------
