@@ -132,7 +132,7 @@ class Replay:
             estimator_name(cfg),
         )
         self.steps = JsonlWriter(self.out / "steps.jsonl")
-        self.records: list[dict] = []
+        self.update_ms: list[float] = []
         self.track: list[dict] = []
         self.overlay = None
         self.fig_before: DensitySnapshot | None = None
@@ -140,8 +140,6 @@ class Replay:
         self.fig_many: DensitySnapshot | None = None
         self.fig_raw: np.ndarray | None = None
         self.fig_raw_title = ""
-        self.first_time_s: float | None = None
-        self.last_time_s: float | None = None
 
     # -- inputs -------------------------------------------------------------------------
     def _frame_times(self) -> FrameTimes:
@@ -188,9 +186,6 @@ class Replay:
         if res is None:
             self.counters["frames_out_of_order"] += 1
             return
-        if self.first_time_s is None:
-            self.first_time_s = t
-        self.last_time_s = t
         latency = (time.perf_counter() - wall_read) * 1e3
         rec = frame_record(
             res,
@@ -202,7 +197,7 @@ class Replay:
             frame_to_update_ms=latency,
         )
         self.steps.write(rec)
-        self.records.append(rec)
+        self.update_ms.append(res.update_ms)
         self.track.append(
             {
                 "t": t,
@@ -377,7 +372,8 @@ class Replay:
             if not truth:
                 raise UserError(f"--truth {self.args.truth}: no truth records")
             try:
-                score = score_run(self.records, truth, self.cfg.camera)
+                steps = read_jsonl(self.steps.path)  # what was written, not kept in memory
+                score = score_run(steps, truth, self.cfg.camera)
             except (KeyError, TypeError, ValueError) as exc:
                 raise UserError(
                     f"--truth {self.args.truth}: not a flightsim truth.jsonl ({exc!r})"
@@ -426,8 +422,8 @@ class Replay:
             "wall_s": wall_s,
             "speed_x_realtime": video_span / wall_s if wall_s > 0 else None,
             "realtime": bool(self.args.realtime),
-            "update_ms_p50": float(np.percentile([r["update_ms"] for r in self.records], 50)),
-            "update_ms_p95": float(np.percentile([r["update_ms"] for r in self.records], 95)),
+            "update_ms_p50": float(np.percentile(self.update_ms, 50)),
+            "update_ms_p95": float(np.percentile(self.update_ms, 95)),
             "warnings": self.warnings,
             "score": score,
             "files": {

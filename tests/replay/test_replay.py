@@ -44,6 +44,11 @@ def replay(ds, out: Path, *extra: str, video=None, telemetry=None, frames="defau
     return rc, (json.loads(path.read_text()) if rc == 0 and path.is_file() else None)
 
 
+def lines_of(frames: Path) -> list[str]:
+    """The data rows of a frames file."""
+    return frames.read_text().splitlines()[1:]
+
+
 def one_line_error(capsys) -> str:
     err = capsys.readouterr().err.strip().splitlines()
     errors = [line for line in err if line.startswith("error:")]
@@ -254,9 +259,12 @@ def test_telemetry_gap_frames_are_skipped_and_counted(dataset, work: Path, tmp_p
     rewrite_tlog(work / "flight.tlog", gap, keep)
     rc, s = replay(dataset, tmp_path / "o", telemetry=gap)
     assert rc == 0
-    assert 30 <= s["frames_in_gap"] <= 42  # 10 Hz over 4 s, minus what max_pose_gap bridges
+    (jump,) = [j for j in s["timestamp_jumps"] if j["stream"] == "attitude"]
+    assert jump["kind"] == "gap" and jump["before_s"] <= 10.0 and jump["after_s"] >= 14.0
+    t_frames = np.array([int(r.split(",")[1]) * 1e-6 for r in lines_of(dataset.frames)])
+    inside = (t_frames >= jump["before_s"]) & (t_frames < jump["after_s"])
+    assert s["frames_in_gap"] == int(inside.sum()) >= 40  # every frame between the samples
     assert s["frames_no_pose"] == s["frames_in_gap"]
-    assert any(j["stream"] == "attitude" and j["kind"] == "gap" for j in s["timestamp_jumps"])
     assert any("telemetry gaps" in w for w in s["warnings"])
     times = np.array([r["time_s"] for r in read_jsonl(tmp_path / "o" / "steps.jsonl")])
     assert not np.any((times > 10.0 + s["max_pose_gap_s"]) & (times < 14.0 - 0.05))
