@@ -210,6 +210,10 @@ def read_telemetry(path: str | Path) -> TelemetryLog:
         raise UserError(f"--telemetry {p}: empty file")
     kind = "dataflash" if p.suffix.lower() in (".bin", ".px4log") else "tlog"
     conn, note = _open_log(p, kind)
+    from pymavlink import DFReader
+
+    if isinstance(conn, DFReader.DFReader):  # also a DataFlash text .log
+        kind = "dataflash"
     out = TelemetryLog(
         p, kind, Series("attitude"), Series("position"), None, None, Counter(), [], None
     )
