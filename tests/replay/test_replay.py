@@ -435,3 +435,39 @@ def test_not_a_video_is_one_clear_error(dataset, tmp_path: Path, capsys) -> None
     rc, _ = replay(dataset, tmp_path / "o", video=fake)
     assert rc == 2
     assert "OpenCV cannot open" in one_line_error(capsys)
+
+
+def test_frames_file_beside_the_video_is_the_default(
+    dataset, work: Path, tmp_path: Path, capsys
+) -> None:
+    lines = (work / "frames.csv").read_text().splitlines()
+    (work / "frames.csv").write_text("\n".join(lines[:51]) + "\n")  # 50 rows beside the video
+    rc, s = replay(dataset, tmp_path / "o", video=work / "camera.mp4", frames=None)
+    assert rc == 0 and s["frames_processed"] == 50
+    assert s["frame_times"].endswith(str(work / "frames.csv"))
+    alone = tmp_path / "alone"
+    alone.mkdir()
+    (alone / "camera.mp4").write_bytes((work / "camera.mp4").read_bytes())
+    rc, _ = replay(dataset, tmp_path / "o2", video=alone / "camera.mp4", frames=None)
+    assert rc == 2
+    line = one_line_error(capsys)
+    assert "no frames.csv beside it" in line and "--video-start" in line
+
+
+def test_progress_line_only_on_a_terminal() -> None:
+    import io
+
+    from companion.app.replay import Progress
+
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    tty, pipe = Tty(), io.StringIO()
+    for stream in (tty, pipe):
+        p = Progress(300, stream)
+        p.update(150, 15.0, 6.0, force=True)
+        p.close()
+    assert "replay: frame 150/300" in tty.getvalue() and "50.0%" in tty.getvalue()
+    assert "6.0x real time" in tty.getvalue()
+    assert pipe.getvalue() == ""
