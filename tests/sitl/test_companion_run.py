@@ -32,7 +32,7 @@ def test_companion_acquires_and_tracks(sitl, tmp_path):
         "--speedup",
         "2",
         "--duration",
-        "75",
+        "200",  # outlives the companion's 65 s (it starts later); stopped by PID below
         "--mavlink",
         f"udpout:127.0.0.1:{mav_port}",
         "--video-port",
