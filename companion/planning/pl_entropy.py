@@ -176,10 +176,13 @@ def triangle_xlogx_reference(a: float, b: float, c: float) -> float:
     return 2.0 * val
 
 
-def entropy_columns(tri: Triangulation, log_values: np.ndarray) -> np.ndarray:
+def entropy_columns(
+    tri: Triangulation, log_values: np.ndarray, backend: str = "auto"
+) -> np.ndarray:
     """Entropy (nats) of each column of the piecewise-linear density with log vertex values
     ``log_values`` (n_real, B) at the real particles (virtual points are 0). -inf columns
-    (no mass at all) give NaN."""
+    (no mass at all) give NaN. ``backend``: "numpy" (the reference), "compiled" (numba) or
+    "auto" (compiled when numba is installed)."""
     lv = np.asarray(log_values, float)
     if lv.ndim == 1:
         lv = lv[:, None]
@@ -193,6 +196,17 @@ def entropy_columns(tri: Triangulation, log_values: np.ndarray) -> np.ndarray:
         vals[: tri.n_real] = np.exp(lv - np.where(ok, mx, 0.0)[None, :])
     s = tri.simplices
     gv = _g(vals)
+    if backend == "auto":
+        backend = "compiled" if numba is not None else "numpy"
+    if backend == "compiled":
+        if numba is None:
+            raise ValueError("backend 'compiled' needs numba (pip install 'infotrack[fast]')")
+        z, i = _columns_compiled(s.astype(np.int64), tri.area, vals, gv)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            h = np.log(z) - i / z
+        return np.where(ok & (z > 0), h, np.nan)
+    if backend != "numpy":
+        raise ValueError(f"unknown backend {backend!r}")
     area = tri.area[:, None]
     z = np.empty(b)
     i = np.empty(b)
@@ -206,3 +220,75 @@ def entropy_columns(tri: Triangulation, log_values: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         h = np.log(z) - i / z
     return np.where(ok & (z > 0), h, np.nan)
+
+
+# ---------------------------------------------------------------------------------------------
+# optional compiled path (numba, the ``fast`` extra): the same formulas, one pass over
+# triangles x columns without temporaries; ``entropy_columns(..., backend="numpy")`` is the
+# reference it is tested against.
+
+try:  # pragma: no cover - exercised when numba is installed (it is in the test extra)
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
+if numba is not None:
+
+    @numba.njit(cache=False)
+    def _g_scalar(x: float) -> float:
+        if x <= 0.0:
+            return 0.0
+        return x * x * x * (math.log(x) / 6.0 - 5.0 / 36.0)
+
+    @numba.njit(cache=False)
+    def _dd1_scalar(x: float, y: float, gx: float, gy: float) -> float:
+        h = y - x
+        if h > PAIR_TOL * y:
+            return (gy - gx) / h
+        m = 0.5 * (x + y)
+        if m <= 0.0:
+            return 0.0
+        lm = math.log(m)
+        return m * m * (0.5 * lm - 0.25) + h * h / 24.0 * (lm + 1.0)
+
+    @numba.njit(cache=False)
+    def _xlogx_scalar(a: float, b: float, c: float, ga: float, gb: float, gc: float) -> float:
+        dab, dbc, dca = a - b, b - c, c - a
+        den = dab * dbc * dca
+        s = a + b + c
+        if abs(den) > GENERIC_TOL * s * s * s:
+            return -2.0 * (ga * dbc + gb * dca + gc * dab) / den
+        zeros = (a == 0.0) + (b == 0.0) + (c == 0.0)
+        if zeros == 3:
+            return 0.0
+        if zeros == 2:
+            return s * math.log(s) / 3.0 - 5.0 * s / 18.0
+        hi = max(a, max(b, c))
+        lo = min(a, min(b, c))
+        mid = min(max(s - hi - lo, lo), hi)
+        if zeros == 0 and hi - lo <= TRIPLE_TOL * hi:
+            m = s / 3.0
+            da, db, dc = a - m, b - m, c - m
+            p2 = da * da + db * db + dc * dc
+            p3 = da**3 + db**3 + dc**3
+            p4 = da**4 + db**4 + dc**4
+            h2, h3, h4 = p2 / 2.0, p3 / 3.0, (p2 * p2 / 2.0 + p4) / 4.0
+            return m * math.log(m) + h2 / (12.0 * m) - h3 / (60.0 * m * m) + h4 / (180.0 * m**3)
+        glo, gmid, ghi = _g_scalar(lo), _g_scalar(mid), _g_scalar(hi)
+        return 2.0 * (_dd1_scalar(mid, hi, gmid, ghi) - _dd1_scalar(lo, mid, glo, gmid)) / (hi - lo)
+
+    @numba.njit(cache=False)
+    def _columns_compiled(
+        simplices: np.ndarray, area: np.ndarray, vals: np.ndarray, gv: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        b = vals.shape[1]
+        z = np.zeros(b)
+        it = np.zeros(b)
+        for t in range(simplices.shape[0]):
+            i0, i1, i2 = simplices[t, 0], simplices[t, 1], simplices[t, 2]
+            ar = area[t]
+            for j in range(b):
+                fa, fb, fc = vals[i0, j], vals[i1, j], vals[i2, j]
+                z[j] += ar * (fa + fb + fc)
+                it[j] += ar * _xlogx_scalar(fa, fb, fc, gv[i0, j], gv[i1, j], gv[i2, j])
+        return z / 3.0, it

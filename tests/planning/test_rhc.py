@@ -189,3 +189,21 @@ def test_fast_batch_equals_each_candidate_alone():
         alone = planner.evaluate(STATE, pts, lw, controls[c : c + 1], np.random.default_rng(11), 12)
         assert np.allclose(alone.step_entropy[0], batch.step_entropy[c], atol=1e-5)
         assert np.array_equal(alone.detected[0], batch.detected[c])
+
+
+def test_compiled_entropy_backend_equals_numpy_reference():
+    from companion.planning import pl_entropy
+
+    assert pl_entropy.numba is not None  # numba is part of the test extra
+    rng = np.random.default_rng(12)
+    x = rng.normal(0.0, [6.0, 3.0], (400, 2))
+    tri = triangulate(x, 6.7)
+    lv = rng.normal(0.0, 1.0, (400, 60))
+    lv[::7, ::3] = -np.inf  # zero vertex values
+    lv[:, 5] = 0.0  # flat column: near-equal triples
+    lv[:, 6] = 1e-9 * rng.normal(size=400)
+    lv[:, 7] = -np.inf  # no mass
+    ref = entropy_columns(tri, lv, backend="numpy")
+    got = entropy_columns(tri, lv, backend="compiled")
+    assert np.isnan(ref[7]) and np.isnan(got[7])
+    assert np.allclose(got, ref, atol=1e-10, equal_nan=True)
