@@ -30,6 +30,7 @@ from pymavlink import mavutil
 
 from camera.config import UserError
 from camera.geodesy import Home, ned_to_geodetic
+from camera.mavlink_udp import whole_datagrams
 from camera.signing import RateLimitedWarning, install_signing
 
 if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pymavlink imported earlier as MAVLink 1
@@ -320,6 +321,7 @@ class MavlinkEndpoint:
         except (OSError, ValueError) as exc:
             raise UserError(f"--mavlink {url!r}: cannot open: {exc}") from None
         conn.mav.robust_parsing = True
+        whole_datagrams(conn)  # a cut frame never swallows the next datagrams
         if self.tlog is not None:
             conn.mav.set_send_callback(self._log_sent)
         if self.signing_key is not None:

@@ -26,6 +26,7 @@ from pymavlink import mavutil
 
 from camera.config import UserError
 from camera.geodesy import Home, geodetic_to_ned
+from camera.mavlink_udp import whole_datagrams
 from camera.signing import install_signing
 from companion.link.clock import ClockMap
 from companion.link.pose_history import PoseHistory
@@ -108,6 +109,7 @@ class AutopilotLink:
             raise UserError(f"--connect {self.url}: cannot open: {exc.strerror or exc}") from None
         except Exception as exc:  # pymavlink raises plain Exceptions for bad strings
             raise UserError(f"--connect {self.url}: cannot open: {exc}") from None
+        whole_datagrams(self._conn)  # a cut frame never swallows the autopilot's next packets
         if self.tlog_path is not None:
             self._conn.setup_logfile(str(self.tlog_path), mode="wb")
         if self.signing_key is not None:

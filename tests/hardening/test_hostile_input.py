@@ -106,6 +106,14 @@ def sim_endpoint():
 
     sim.vehicle.advance = observed
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    enc = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    tx.sendto(bytes(mavlink.MAVLink_timesync_message(0, 1).pack(enc)), ("127.0.0.1", port))
+    for _ in range(200):  # the link works before the fuzzing starts
+        ep.service()
+        if ep.stats.by_type.get("TIMESYNC"):
+            break
+        time.sleep(0.005)
+    assert ep.stats.by_type.get("TIMESYNC") == 1
     yield sim, ep, tx, ("127.0.0.1", port), seen
     tx.close()
     ep.close()
@@ -238,6 +246,9 @@ def test_companion_link_survives_fuzz_from_a_forged_autopilot(companion_link, pa
         tx.sendto(p, addr)
     time.sleep(0.1)  # the receive thread reads them; the real peer keeps streaming
     assert all(t.is_alive() for t in link._threads)
+    deadline = time.monotonic() + 5.0  # the peer's 1 Hz heartbeat may be late on a loaded host
+    while not link.alive() and time.monotonic() < deadline:
+        time.sleep(0.05)
     assert link.alive()
     t = link.poses.latest_time()
     sample = None if t is None else link.poses.sample(t)
@@ -245,3 +256,72 @@ def test_companion_link_survives_fuzz_from_a_forged_autopilot(companion_link, pa
     if sample is not None:
         assert np.all(np.isfinite(sample.pose.position_ned))
         assert all(math.isfinite(v) for v in (sample.pose.roll, sample.pose.pitch, sample.pose.yaw))
+
+
+def test_companion_link_keeps_its_telemetry_through_a_flood(companion_link) -> None:
+    """5000 datagrams in about a second, forged as the autopilot: garbage, NaN attitudes, cut
+    frames. The link stays alive, counts them, and the real autopilot's poses keep coming."""
+    link, tx, addr = companion_link
+    rng = np.random.default_rng(9)
+    enc = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    nan_att = bytes(
+        mavlink.MAVLink_attitude_message(10**9, math.nan, math.inf, 0, 0, 0, 0).pack(enc)
+    )
+    bad0 = link.status.counters["bad_packets"] + link.status.counters["bad_attitude"]
+    t_before = link.poses.latest_time()
+    for i in range(5000):
+        kind = i % 3
+        if kind == 0:
+            p = rng.integers(0, 256, int(rng.integers(1, 200)), dtype=np.uint8).tobytes()
+        elif kind == 1:
+            p = nan_att
+        else:
+            p = nan_att[: int(rng.integers(1, len(nan_att)))]
+        try:
+            tx.sendto(p, addr)
+        except OSError:
+            pass  # a full buffer drops it, as a real link would
+        if i % 500 == 0:
+            time.sleep(0.05)
+    time.sleep(1.0)
+    assert all(t.is_alive() for t in link._threads)
+    assert link.alive()
+    bad = link.status.counters["bad_packets"] + link.status.counters["bad_attitude"]
+    assert bad - bad0 > 100
+    t_after = link.poses.latest_time()
+    assert t_before is not None and t_after is not None and t_after > t_before
+    sample = link.poses.sample(t_after)
+    assert sample is not None and math.isfinite(sample.pose.roll)
+
+
+@pytest.mark.parametrize("end", ["sim", "companion"])
+def test_a_cut_frame_does_not_swallow_the_next_datagram(end, request) -> None:
+    """pymavlink parses UDP as one byte stream: a lone 0xFD byte from anyone made it wait for a
+    253-byte frame built from the next real datagrams (about 12 packets lost per stray byte;
+    found by the fuzz test). camera.mavlink_udp drops a cut frame when the next datagram comes."""
+    enc = mavlink.MAVLink(None, srcSystem=1 if end == "companion" else 255, srcComponent=1)
+    cut = b"\xfd"
+    if end == "sim":
+        _, ep, tx, addr, _ = request.getfixturevalue("sim_endpoint")
+        probe = bytes(mavlink.MAVLink_timesync_message(0, 77).pack(enc))
+        n0 = ep.stats.by_type.get("TIMESYNC", 0)
+        for _ in range(5):
+            tx.sendto(cut, addr)
+            tx.sendto(probe, addr)
+        for _ in range(100):
+            ep.service()
+            if ep.stats.by_type.get("TIMESYNC", 0) - n0 >= 5:
+                break
+            time.sleep(0.002)
+        assert ep.stats.by_type.get("TIMESYNC", 0) - n0 == 5  # every probe arrived
+    else:
+        link, tx, addr = request.getfixturevalue("companion_link")
+        hb = bytes(
+            mavlink.MAVLink_heartbeat_message(1, 3, 0x81, 12, 4, 3).pack(enc)
+        )  # as the autopilot sends it
+        n0 = link.status.counters["rx_HEARTBEAT"]
+        for _ in range(5):
+            tx.sendto(cut, addr)
+            tx.sendto(hb, addr)
+        time.sleep(0.5)
+        assert link.status.counters["rx_HEARTBEAT"] - n0 >= 5
