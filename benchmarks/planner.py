@@ -85,6 +85,8 @@ def main(argv: list[str] | None = None) -> int:
             out["fast"][name][str(n)] = time_plans(fast, pts, reps)
             print(f"fast {name} {n}: {out['fast'][name][str(n)]}", file=sys.stderr)
     for name, pts in clouds(500, rng).items():
+        if args.faithful_repeats < 1:
+            break
         out["faithful"][name]["500"] = time_plans(faithful, pts, args.faithful_repeats)
         print(f"faithful {name} 500: {out['faithful'][name]['500']}", file=sys.stderr)
     out["load_average_end"] = list(os.getloadavg())

@@ -57,7 +57,7 @@ TIE_BREAKS = ("none", "distance")
 TRUNCATE_SIGMAS = 6.0  # mixture terms beyond 6 sigma (< 2e-8 of the peak) are dropped
 EXP_FLOOR = -80.0  # kernel and weight terms below exp(-80) relative to the largest are 0
 DENSE_BLOCK = 1 << 20  # kernel entries per row block of the dense mixture
-SPARSE_AREA_FACTOR = 8.0  # sparse mixture when the cloud box exceeds 8 kernel discs
+SPARSE_PAIR_SHARE = 0.1  # sparse mixture when fewer than this share of pairs are in reach
 
 
 @dataclass(frozen=True)
@@ -384,9 +384,7 @@ class RecedingHorizonPlanner:
         arg = log_w[parent] - shift[None, :] + clw[:, None]
         wcomp = np.where(arg < EXP_FLOOR, 0.0, np.exp(np.maximum(arg, EXP_FLOOR)))  # (K, U)
         reach = TRUNCATE_SIGMAS * math.sqrt(var)
-        # expected share of pairs within reach ~ (kernel disc) / (cloud box): sparse when small
-        box = float(np.prod(np.ptp(x, axis=0)))
-        sparse = box > SPARSE_AREA_FACTOR * math.pi * reach * reach
+        sparse = _pairs_within_reach(x, means, reach) < SPARSE_PAIR_SHARE * len(x) * len(means)
         if sparse:
             pairs = cKDTree(x).sparse_distance_matrix(cKDTree(means), reach, output_type="ndarray")
             kern = coo_matrix(
@@ -398,12 +396,11 @@ class RecedingHorizonPlanner:
             if len(empty):
                 mix[empty] = self._dense_kernel(x[empty], means, var) @ wcomp
         else:
-            w32 = wcomp.astype(np.float32)
             mix = np.empty((len(x), wcomp.shape[1]))
             rows = max(1, DENSE_BLOCK // max(len(means), 1))
             for r0 in range(0, len(x), rows):  # row blocks bound the (N, K) kernel's memory
                 blk = slice(r0, r0 + rows)
-                mix[blk] = self._dense_kernel(x[blk], means, var).astype(np.float32) @ w32
+                mix[blk] = self._dense_kernel(x[blk], means, var) @ wcomp
         with np.errstate(divide="ignore"):
             out = np.log(mix)
         return out + shift[None, :] - math.log(2.0 * math.pi * var)
@@ -411,7 +408,7 @@ class RecedingHorizonPlanner:
     @staticmethod
     def _dense_kernel(x: np.ndarray, means: np.ndarray, var: float) -> np.ndarray:
         """exp(-d^2 / 2 var), exactly 0 below exp(EXP_FLOOR): no subnormal numbers, which make
-        exp and the float32 product many times slower."""
+        exp and the matrix product many times slower."""
         centre = means.mean(axis=0)
         a, b = x - centre, means - centre
         d2 = np.sum(a * a, axis=1)[:, None] + np.sum(b * b, axis=1)[None, :] - 2.0 * (a @ b.T)
@@ -419,6 +416,23 @@ class RecedingHorizonPlanner:
         out = np.exp(np.maximum(arg, EXP_FLOOR))
         out[arg < EXP_FLOOR] = 0.0
         return out
+
+
+def _pairs_within_reach(x: np.ndarray, means: np.ndarray, reach: float) -> float:
+    """Upper estimate of the (point, component) pairs closer than ``reach``: counts on a grid of
+    ``reach`` cells, each point paired with the components of its 3 x 3 cell neighbourhood."""
+    lo = np.minimum(x.min(axis=0), means.min(axis=0))
+    ix = np.floor((x - lo) / reach).astype(np.int64)
+    im = np.floor((means - lo) / reach).astype(np.int64)
+    shape = np.maximum(ix.max(axis=0), im.max(axis=0)) + 3
+    if float(np.prod(shape)) > 4.0 * (len(x) + len(means)):  # sparse enough to need no count
+        return 0.0
+    grid = np.zeros(tuple(shape))
+    np.add.at(grid, (im[:, 0] + 1, im[:, 1] + 1), 1.0)
+    near = sum(
+        np.roll(np.roll(grid, di, axis=0), dj, axis=1) for di in (-1, 0, 1) for dj in (-1, 0, 1)
+    )
+    return float(near[ix[:, 0] + 1, ix[:, 1] + 1].sum())
 
 
 def _log_sum_exp_cols(a: np.ndarray) -> np.ndarray:
