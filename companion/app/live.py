@@ -28,7 +28,7 @@ from camera.geodesy import Home, ned_to_geodetic
 from camera.runlog import JsonlWriter, make_run_dir, versions, write_json
 from camera.signing import load_signing_key
 from companion.app.config import CompanionConfig, load_companion_config
-from companion.app.tracker_loop import FrameResult, FrameTracker
+from companion.app.tracker_loop import FrameResult, FrameTracker, draw_overlay, frame_record
 from companion.link.engagement import Engagement
 from companion.link.mavlink_link import AutopilotLink
 from companion.planning.platform import CoordinatedTurn, PlatformState, bank_angle
@@ -280,51 +280,20 @@ class LiveRun:
             self._draw(frame, sample.pose, res)
 
     def _frame_record(self, frame: VideoFrame, sample, res: FrameResult, latency: float) -> dict:
-        p = sample.pose
-        return {
-            "kind": "frame",
-            "time_s": res.time_s,
-            "seq": frame.seq,
-            "pose": {
-                "ned": p.position_ned.tolist(),
-                "roll": p.roll,
-                "pitch": p.pitch,
-                "yaw": p.yaw,
-            },
-            "detections": [
-                {
-                    "px": d.centroid_px.tolist(),
-                    "area_px": d.area_px,
-                    "score": d.score,
-                    "bearing": np.asarray(d.bearing).tolist(),
-                }
-                for d in res.detections
-            ],
-            "used": res.used,
-            "estimate": {"mean_ne": res.mean_ne.tolist(), "cov_ne": res.cov_ne.tolist()},
-            "entropy": res.entropy,
-            "roll_cmd": self.roll_cmd,
-            "engagement": self.engagement.state if self.engagement else None,
-            "update_ms": res.update_ms,
-            "frame_to_update_ms": latency,
-        }
+        return frame_record(
+            res,
+            frame.seq,
+            sample.pose,
+            roll_cmd=self.roll_cmd,
+            engagement=self.engagement.state if self.engagement else None,
+            frame_to_update_ms=latency,
+        )
 
     def _draw(self, frame: VideoFrame, pose, res: FrameResult) -> None:
-        import cv2
-
-        img = frame.image.copy()
-        ps = self.tracker.pf.particles
-        idx = np.linspace(0, ps.n - 1, min(ps.n, 400)).astype(int)
-        px, vis = self.cfg.camera.project(pose, ps.positions[idx])
-        for u, v in px[vis].astype(int):
-            cv2.circle(img, (int(u), int(v)), 1, (255, 255, 0), -1)
-        for i, d in enumerate(res.detections):
-            colour = (0, 255, 0) if i == res.used else (0, 165, 255)
-            c = tuple(int(x) for x in d.centroid_px)
-            cv2.circle(img, c, 12, colour, 2)
-        text = f"t={res.time_s:7.1f}s H={res.entropy:5.2f} {self.engagement.state}"
-        cv2.putText(img, text, (8, 20), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (255, 255, 255), 1)
-        self.video.write(img)
+        label = f"t={res.time_s:7.1f}s H={res.entropy:5.2f} {self.engagement.state}"
+        self.video.write(
+            draw_overlay(frame.image, self.cfg.camera, self.tracker.pf.particles, pose, res, label)
+        )
 
     # -- per control period -------------------------------------------------------------
     def _platform_state(self, t: float) -> PlatformState | None:
