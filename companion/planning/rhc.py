@@ -55,7 +55,8 @@ from companion.tracking.resampling import systematic
 MODES = ("fast", "faithful")
 TIE_BREAKS = ("none", "distance")
 TRUNCATE_SIGMAS = 6.0  # mixture terms beyond 6 sigma (< 2e-8 of the peak) are dropped
-EXP_FLOOR = -80.0  # kernel and weight terms below exp(-80) relative to the largest are 0
+EXP_FLOOR = -80.0  # weight terms below exp(-80) relative to the largest are 0
+KERNEL_EXP_CLIP = -700.0  # as tracking.motion.EXP_CLIP
 DENSE_BLOCK = 1 << 20  # kernel entries per row block of the dense mixture
 SPARSE_PAIR_SHARE = 0.1  # sparse mixture when fewer than this share of pairs are in reach
 
@@ -407,15 +408,17 @@ class RecedingHorizonPlanner:
 
     @staticmethod
     def _dense_kernel(x: np.ndarray, means: np.ndarray, var: float) -> np.ndarray:
-        """exp(-d^2 / 2 var), exactly 0 below exp(EXP_FLOOR): no subnormal numbers, which make
-        exp and the matrix product many times slower."""
+        """exp(-d^2 / 2 var) with the exponent clipped at -700 as the tracking reference does
+        (no subnormal numbers, which make exp and the matrix product many times slower)."""
         centre = means.mean(axis=0)
         a, b = x - centre, means - centre
-        d2 = np.sum(a * a, axis=1)[:, None] + np.sum(b * b, axis=1)[None, :] - 2.0 * (a @ b.T)
-        arg = (-0.5 / var) * np.maximum(d2, 0.0)
-        out = np.exp(np.maximum(arg, EXP_FLOOR))
-        out[arg < EXP_FLOOR] = 0.0
-        return out
+        arg = a @ (2.0 * b.T)
+        arg -= np.sum(a * a, axis=1)[:, None]
+        arg -= np.sum(b * b, axis=1)[None, :]
+        np.minimum(arg, 0.0, out=arg)
+        arg *= 0.5 / var
+        np.maximum(arg, KERNEL_EXP_CLIP, out=arg)
+        return np.exp(arg, out=arg)
 
 
 def _pairs_within_reach(x: np.ndarray, means: np.ndarray, reach: float) -> float:
