@@ -110,12 +110,11 @@ def _taylor(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
     m = (a + b + c) / 3.0
     pos = m > 0.0
     ms = np.where(pos, m, 1.0)
-    da, db, dc = a - m, b - m, c - m
-    p2 = da * da + db * db + dc * dc
-    p3 = da**3 + db**3 + dc**3
-    p4 = da**4 + db**4 + dc**4
-    h2, h3, h4 = p2 / 2.0, p3 / 3.0, (p2 * p2 / 2.0 + p4) / 4.0
-    val = ms * np.log(ms) + h2 / (12.0 * ms) - h3 / (60.0 * ms**2) + h4 / (180.0 * ms**3)
+    ra, rb, rc = a / ms - 1.0, b / ms - 1.0, c / ms - 1.0  # relative deviations
+    q2 = ra * ra + rb * rb + rc * rc
+    q3 = ra**3 + rb**3 + rc**3
+    q4 = ra**4 + rb**4 + rc**4
+    val = ms * (np.log(ms) + q2 / 24.0 - q3 / 180.0 + (q2 * q2 / 2.0 + q4) / 720.0)
     return np.where(pos, val, 0.0)
 
 
@@ -234,13 +233,13 @@ except ImportError:  # pragma: no cover
 
 if numba is not None:
 
-    @numba.njit(cache=False)
+    @numba.njit(cache=False, error_model="numpy")
     def _g_scalar(x: float) -> float:
         if x <= 0.0:
             return 0.0
         return x * x * x * (math.log(x) / 6.0 - 5.0 / 36.0)
 
-    @numba.njit(cache=False)
+    @numba.njit(cache=False, error_model="numpy")
     def _dd1_scalar(x: float, y: float, gx: float, gy: float) -> float:
         h = y - x
         if h > PAIR_TOL * y:
@@ -251,7 +250,7 @@ if numba is not None:
         lm = math.log(m)
         return m * m * (0.5 * lm - 0.25) + h * h / 24.0 * (lm + 1.0)
 
-    @numba.njit(cache=False)
+    @numba.njit(cache=False, error_model="numpy")
     def _xlogx_scalar(a: float, b: float, c: float, ga: float, gb: float, gc: float) -> float:
         dab, dbc, dca = a - b, b - c, c - a
         den = dab * dbc * dca
@@ -268,16 +267,15 @@ if numba is not None:
         mid = min(max(s - hi - lo, lo), hi)
         if zeros == 0 and hi - lo <= TRIPLE_TOL * hi:
             m = s / 3.0
-            da, db, dc = a - m, b - m, c - m
-            p2 = da * da + db * db + dc * dc
-            p3 = da**3 + db**3 + dc**3
-            p4 = da**4 + db**4 + dc**4
-            h2, h3, h4 = p2 / 2.0, p3 / 3.0, (p2 * p2 / 2.0 + p4) / 4.0
-            return m * math.log(m) + h2 / (12.0 * m) - h3 / (60.0 * m * m) + h4 / (180.0 * m**3)
+            ra, rb, rc = a / m - 1.0, b / m - 1.0, c / m - 1.0
+            q2 = ra * ra + rb * rb + rc * rc
+            q3 = ra**3 + rb**3 + rc**3
+            q4 = ra**4 + rb**4 + rc**4
+            return m * (math.log(m) + q2 / 24.0 - q3 / 180.0 + (q2 * q2 / 2.0 + q4) / 720.0)
         glo, gmid, ghi = _g_scalar(lo), _g_scalar(mid), _g_scalar(hi)
         return 2.0 * (_dd1_scalar(mid, hi, gmid, ghi) - _dd1_scalar(lo, mid, glo, gmid)) / (hi - lo)
 
-    @numba.njit(cache=False)
+    @numba.njit(cache=False, error_model="numpy")
     def _columns_compiled(
         simplices: np.ndarray, area: np.ndarray, vals: np.ndarray, gv: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:

@@ -203,6 +203,7 @@ def test_compiled_entropy_backend_equals_numpy_reference():
     lv[:, 5] = 0.0  # flat column: near-equal triples
     lv[:, 6] = 1e-9 * rng.normal(size=400)
     lv[:, 7] = -np.inf  # no mass
+    lv[200:, 8] = -700.0 + 1e-3 * rng.normal(size=200)  # tiny (clipped-kernel) values
     ref = entropy_columns(tri, lv, backend="numpy")
     got = entropy_columns(tri, lv, backend="compiled")
     assert np.isnan(ref[7]) and np.isnan(got[7])
