@@ -22,13 +22,14 @@ def cut_tail(rest: bytes | bytearray) -> int | None:
     parser skips them."""
     i, n = 0, len(rest)
     while i < n:
+        starts = [j for j in (rest.find(b"\xfd", i), rest.find(b"\xfe", i)) if j >= 0]
+        if not starts:
+            return None  # only garbage left: the parser skips it, it completes nothing
+        i = min(starts)
         if rest[i] == _V2:
             need = 12 + rest[i + 1] + (13 if rest[i + 2] & 0x01 else 0) if i + 10 <= n else None
-        elif rest[i] == _V1:
-            need = 8 + rest[i + 1] if i + 6 <= n else None
         else:
-            i += 1
-            continue
+            need = 8 + rest[i + 1] if i + 6 <= n else None
         if need is None or i + need > n:
             return i
         i += need
@@ -36,24 +37,34 @@ def cut_tail(rest: bytes | bytearray) -> int | None:
 
 
 class DatagramGuard:
-    """Installed on one pymavlink UDP connection by ``whole_datagrams``."""
+    """Installed on one pymavlink UDP connection by ``whole_datagrams``.
+
+    Each datagram is checked alone when it arrives (O(its length)); if it ends in a cut frame,
+    that tail is removed from the parser's buffer when the next datagram arrives (the buffer
+    then ends with it: nothing else was appended in between).
+    """
 
     def __init__(self, conn: Any) -> None:
         self.conn = conn
         self.dropped = 0
+        self._tail = 0  # length of the cut frame at the end of the last datagram
         self._recv = conn.recv
         conn.recv = self.recv
 
     def recv(self, n: int | None = None) -> bytes:
         data = self._recv(n)
-        if data:
-            mav = self.conn.mav
-            cut = cut_tail(mav.buf[mav.buf_index :])
-            if cut is not None:
+        if not data:
+            return data
+        mav = self.conn.mav
+        if self._tail:
+            drop = min(self._tail, mav.buf_len())
+            if drop > 0:
                 self.dropped += 1
-                del mav.buf[mav.buf_index + cut :]
-                if cut == 0:  # the parser was waiting for the rest of this frame
+                del mav.buf[len(mav.buf) - drop :]
+                if mav.buf_len() == 0:
                     mav.expected_length = 8  # pymavlink's initial value (HEADER_LEN_V1 + 2)
+        cut = cut_tail(data)
+        self._tail = 0 if cut is None else len(data) - cut
         return data
 
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import select
 import struct
 import time
 from collections.abc import Callable, Sequence
@@ -366,6 +367,8 @@ class MavlinkEndpoint:
                     log.debug("link %d: receive error: %s", link.index, exc)
                     break
                 if msg is None:
+                    if _datagram_waiting(link.conn):
+                        continue  # that datagram held no whole message; more are queued
                     break
                 self._dispatch(link, msg)
         now = self.sim.time_s
@@ -928,6 +931,16 @@ class MavlinkEndpoint:
         mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _cmd_request_version,
         mavlink.MAV_CMD_REQUEST_PROTOCOL_VERSION: _cmd_request_protocol,
     }
+
+
+def _datagram_waiting(conn: Any) -> bool:
+    """True if a UDP connection has another datagram queued (never for other link kinds)."""
+    if not isinstance(conn, mavutil.mavudp):
+        return False
+    try:
+        return bool(select.select([conn.port], [], [], 0)[0])
+    except (OSError, ValueError):
+        return False
 
 
 def _param_name(raw: Any) -> str:

@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import math
+import re
 import socket
 import threading
 import time
@@ -46,6 +47,8 @@ def _scenario(tmp_path: Path, prior_centre: str, prior_size: str) -> Path:
     ):  # fmt: skip
         assert old in text
         text = text.replace(old, new)
+    # the default mount (straight down) whatever the bundled demo's camera tilt is
+    text = re.sub(r"(?m)^mount_\w+\s*=.*$", "", text)
     path = tmp_path / "faults.toml"
     path.write_text(text)
     return path
