@@ -646,17 +646,14 @@ def run_campaign(
 
 
 def mean_interval(values: Sequence[float]) -> tuple[float, float, float]:
-    """Mean and the t-based 95 % interval of the mean (NaN bounds below two values)."""
-    from scipy import stats
+    """Mean and the t-based 95 % interval of the mean (NaN bounds below two values): the
+    experiments' ``paired_difference`` against zero."""
+    from companion.app.sim_experiments import paired_difference
 
-    v = np.asarray(values, float)
-    if len(v) == 0:
+    if len(values) == 0:
         return math.nan, math.nan, math.nan
-    mean = float(v.mean())
-    if len(v) < 2:
-        return mean, math.nan, math.nan
-    half = float(stats.t.ppf(0.975, len(v) - 1) * v.std(ddof=1) / math.sqrt(len(v)))
-    return mean, mean - half, mean + half
+    d = paired_difference(list(values), [0.0] * len(values))
+    return d["mean_diff"], d["ci95"][0], d["ci95"][1]
 
 
 def aggregate(
