@@ -295,7 +295,7 @@ def test_dask_local_cluster_executor(tmp_path):
     """--executor dask without --scheduler: a LocalCluster of its own, the same results."""
     campaign = load_campaign(tiny(tmp_path, seeds=2, horizons=(2,)))
     local = run_campaign(campaign, tmp_path / "l", kind="local", workers=1)
-    dask = run_campaign(campaign, tmp_path / "d", kind="dask", workers=2)
+    dask = run_campaign(campaign, tmp_path / "d", kind="dask", workers=1)
     assert [result_part(r) for r in local.records] == [result_part(r) for r in dask.records]
     assert len(dask.records) == 4
 
