@@ -1,4 +1,5 @@
-"""Link loss with both real processes: `companion run --engage` flies `flightsim run` in GUIDED;
+"""Link loss with both real processes: `companion run --engage` flies `flightsim run` in GUIDED
+(both with --signing-key: the companion signs everything, nothing of it is rejected);
 the companion is killed (SIGKILL, no goodbye); within 3.5 s of sim time the simulator forgets
 the last setpoint and loiters where it is, as ArduPlane does.
 
@@ -19,6 +20,7 @@ import numpy as np
 import pytest
 
 from camera.geodesy import geodetic_to_ned
+from camera.signing import load_signing_key
 from flightsim.scenario import load_scenario
 from tests.sitl.conftest import ROOT, free_port, mavlink, mavutil, recv
 
@@ -32,21 +34,25 @@ def test_companion_killed_sim_loiters_within_3_5_s(sitl, tmp_path) -> None:
     radius = load_scenario(SCENARIO).autopilot.loiter_radius_m
     comp_port, obs_port = free_port(), free_port()
     video_port = free_port(socket.SOCK_STREAM)
+    key_file = tmp_path / "signing.key"  # both ends sign: the sim obeys only signed input
+    key_file.write_text("link loss test passphrase\n")
+    key_file.chmod(0o600)
     sim = sitl(
         str(SCENARIO), "--speedup", "2", "--duration", "150",
         "--mavlink", f"udpout:127.0.0.1:{comp_port}", f"udpin:127.0.0.1:{obs_port}",
-        "--video-port", str(video_port), name="sim",
+        "--video-port", str(video_port), "--signing-key", str(key_file), name="sim",
     )  # fmt: skip
     sim.wait_ready()
     obs = mavutil.mavlink_connection(
         f"udpout:127.0.0.1:{obs_port}", source_system=255, source_component=190
     )
+    obs.setup_signing(load_signing_key(key_file), sign_outgoing=True, link_id=7)
     log = (tmp_path / "companion.log").open("w")
     cmd = [
         sys.executable, "-m", "companion", "run",
         "--connect", f"udpin:127.0.0.1:{comp_port}", "--video", f"sim://127.0.0.1:{video_port}",
         "--config", str(SCENARIO), "--engage", "--out", str(tmp_path / "companion"),
-        "--no-overlay",
+        "--no-overlay", "--signing-key", str(key_file),
     ]  # fmt: skip
     comp = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     track: list[tuple[float, float, float]] = []  # (sim s, north, east)
@@ -84,6 +90,8 @@ def test_companion_killed_sim_loiters_within_3_5_s(sitl, tmp_path) -> None:
         assert sim.stop() == 0, sim.log()
     summary = sim.summary()["mavlink"]
     assert summary["autopilot_targets_accepted"] > 20  # the companion really flew it
+    assert summary["signing"] is True
+    assert summary["rejected_signature"] == 0  # the companion signed everything it sent
 
     t = np.array([p[0] for p in track])
     ne = np.array([p[1:] for p in track])
