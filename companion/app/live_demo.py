@@ -199,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m companion.demo", description=__doc__)
     p.add_argument("--out", default="out/demo")
     p.add_argument("--duration", type=float, default=180.0, help="sim seconds to fly")
-    p.add_argument("--speedup", type=float, default=2.0, help="sim seconds per wall second")
+    p.add_argument("--speedup", type=float, default=1.0, help="sim seconds per wall second")
     p.add_argument("--scenario", default=str(SCENARIO))
     p.add_argument("--seed", type=int, default=7)
     args = p.parse_args(argv)

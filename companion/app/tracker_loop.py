@@ -113,13 +113,25 @@ class FrameTracker:
         self.counters["reseeds"] += 1
         self._unexplained.clear()
 
+    def viewing_range(self, pose: Pose) -> float | None:
+        """Distance from the camera to the ground along the optical axis: the classifier's blob
+        area limits scale with it (for a nadir camera it is the altitude; for a tilted one the
+        slant range, so distant targets are not rejected as too small). None if the axis misses
+        the ground (the classifier then uses its fixed pixel limits)."""
+        centre = np.array([[(self.camera.width - 1) / 2.0, (self.camera.height - 1) / 2.0]])
+        ground, ok = self.camera.back_project(pose, centre)
+        if not bool(ok[0]):
+            return None
+        d = np.append(ground[0], 0.0) - pose.position_ned
+        return float(np.linalg.norm(d))
+
     def process(self, time_s: float, image: np.ndarray, pose: Pose) -> FrameResult | None:
         """One frame at its own time with the pose at that time; None if out of order."""
         t0 = time.perf_counter()
         if self.time_s is not None and time_s <= self.time_s:
             self.counters["out_of_order"] += 1
             return None
-        dets = self.classifier.detect(image, self.camera, pose.altitude_m)
+        dets = self.classifier.detect(image, self.camera, self.viewing_range(pose))
         if self.time_s is not None:
             self.pf.predict(time_s - self.time_s)
         self.time_s = time_s
