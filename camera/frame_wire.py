@@ -77,13 +77,23 @@ def encode_frame(
     return pack_header(seq, ts, ENCODINGS[encoding], w, h, len(payload)) + payload
 
 
+class FrameDecodeError(ValueError):
+    """A well-framed message whose image cannot be decoded (the stream stays in sync)."""
+
+    def __init__(self, header: FrameHeader, why: str) -> None:
+        super().__init__(f"frame {header.seq}: {why}")
+        self.header = header
+
+
 def decode_payload(header: FrameHeader, payload: bytes) -> np.ndarray:
-    """The BGR image of a frame message."""
+    """The BGR image of a frame message; FrameDecodeError if it cannot be decoded."""
     if header.encoding == ENCODINGS["jpeg"]:
         img = cv2.imdecode(np.frombuffer(payload, np.uint8), cv2.IMREAD_COLOR)
         if img is None:
-            raise ValueError(f"frame {header.seq}: undecodable JPEG")
+            raise FrameDecodeError(header, "undecodable JPEG")
         return img
+    if header.encoding != ENCODINGS["raw"] or len(payload) != header.width * header.height * 3:
+        raise FrameDecodeError(header, f"bad raw payload ({len(payload)} bytes)")
     return np.frombuffer(payload, np.uint8).reshape(header.height, header.width, 3)
 
 

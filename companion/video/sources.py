@@ -194,7 +194,7 @@ class SimStreamSource(FrameSource):
     def _run(self) -> None:
         import socket
 
-        from camera.frame_wire import read_frame
+        from camera.frame_wire import FrameDecodeError, read_frame
 
         while not self._stop.is_set():
             if self._sock is None:
@@ -207,6 +207,10 @@ class SimStreamSource(FrameSource):
                     continue
             try:
                 header, image = read_frame(self._sock)
+            except FrameDecodeError as exc:
+                self.counters["corrupt"] += 1  # framing intact: skip it, keep the connection
+                self._last_seq = exc.header.seq
+                continue
             except ValueError:
                 self.counters["corrupt"] += 1
                 self._drop_connection()  # framing lost: resynchronise on a new connection

@@ -220,4 +220,6 @@ def test_corrupt_frame_counted_skipped_and_stream_resumes() -> None:
     assert seqs == [0, 1, 2, 10, 11, 12, 13]  # the corrupt frame 3 never surfaced
     assert src.counters["corrupt"] == 1
     assert src.counters["reconnects"] >= 1
-    assert src.counters["lost"] == 7  # 3..9 never surfaced (3 is also counted as corrupt)
+    # 4..9 were never sent (lost); the corrupt 3 is counted once, as corrupt, and the intact
+    # framing kept the connection: the reconnect is the server's own close after frame 3
+    assert src.counters["lost"] == 6
