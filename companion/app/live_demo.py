@@ -71,61 +71,63 @@ def run_demo(out: Path, duration_s: float, speedup: float, scenario: Path, seed:
         shutil.rmtree(out / sub, ignore_errors=True)
     mav_port, video_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
     py = sys.executable
-    sim = Child(
-        "flightsim",
+    # the companion starts first and waits for the sim's heartbeat, so its prior (and its clock
+    # of the flight) starts with the sim's, not a start-up delay later
+    comp = Child(
+        "companion",
         [
             py,
             "-m",
-            "flightsim",
+            "companion",
             "run",
+            "--connect",
+            f"udpin:127.0.0.1:{mav_port}",
+            "--video",
+            f"sim://127.0.0.1:{video_port}",
+            "--config",
             str(scenario),
-            "--speedup",
-            str(speedup),
-            "--duration",
-            str(duration_s + 15.0),
+            "--engage",
             "--out",
-            str(out / "sim"),
-            "--mavlink",
-            f"udpout:127.0.0.1:{mav_port}",
-            "--video-port",
-            str(video_port),
+            str(out / "companion"),
+            "--duration",
+            str(duration_s),
             "--seed",
             str(seed),
         ],
-        out / "flightsim.log",
+        out / "companion.log",
     )
     wall0 = time.monotonic()
-    comp = None
+    sim = None
     try:
+        sim = Child(
+            "flightsim",
+            [
+                py,
+                "-m",
+                "flightsim",
+                "run",
+                str(scenario),
+                "--speedup",
+                str(speedup),
+                "--duration",
+                str(duration_s + 15.0),
+                "--out",
+                str(out / "sim"),
+                "--mavlink",
+                f"udpout:127.0.0.1:{mav_port}",
+                "--video-port",
+                str(video_port),
+                "--seed",
+                str(seed),
+            ],
+            out / "flightsim.log",
+        )
         ready = out / "sim" / "endpoints.json"
         deadline = time.monotonic() + 60
         while not (ready.is_file() and ready.read_text().endswith("\n")):
             if sim.proc.poll() is not None or time.monotonic() > deadline:
                 raise UserError(f"flightsim run did not start:\n{sim.tail()}")
             time.sleep(0.1)
-        comp = Child(
-            "companion",
-            [
-                py,
-                "-m",
-                "companion",
-                "run",
-                "--connect",
-                f"udpin:127.0.0.1:{mav_port}",
-                "--video",
-                f"sim://127.0.0.1:{video_port}",
-                "--config",
-                str(scenario),
-                "--engage",
-                "--out",
-                str(out / "companion"),
-                "--duration",
-                str(duration_s),
-                "--seed",
-                str(seed),
-            ],
-            out / "companion.log",
-        )
         budget = duration_s / speedup * 3.0 + 120.0
         rc = comp.wait(budget)
         if rc is None:
@@ -133,9 +135,9 @@ def run_demo(out: Path, duration_s: float, speedup: float, scenario: Path, seed:
         if rc != 0:
             raise UserError(f"companion run failed (exit {rc}):\n{comp.tail()}")
     finally:
-        if comp is not None:
-            comp.stop()
-        sim.stop()
+        comp.stop()
+        if sim is not None:
+            sim.stop()
     wall_s = time.monotonic() - wall0
     return summarise(out, scenario, duration_s, speedup, seed, wall_s)
 

@@ -27,19 +27,8 @@ def _truth(path: Path) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.e2e
 def test_companion_acquires_and_tracks(sitl, tmp_path):
     mav_port, video_port = free_port(), free_port(socket.SOCK_STREAM)
-    sim = sitl(
-        str(SCENARIO),
-        "--speedup",
-        "2",
-        "--duration",
-        "200",  # outlives the companion's 65 s (it starts later); stopped by PID below
-        "--mavlink",
-        f"udpout:127.0.0.1:{mav_port}",
-        "--video-port",
-        str(video_port),
-        name="sim",
-    )
-    sim.wait_ready()
+    # the companion starts first and waits for the sim's heartbeat: the filter's prior then
+    # holds the car (which drives off while a late companion is still starting)
     out = tmp_path / "companion"
     cmd = [
         sys.executable,
@@ -64,6 +53,19 @@ def test_companion_acquires_and_tracks(sitl, tmp_path):
         cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
     )
     try:
+        sim = sitl(
+            str(SCENARIO),
+            "--speedup",
+            "2",
+            "--duration",
+            "200",  # outlives the companion's 65 s; stopped by PID below
+            "--mavlink",
+            f"udpout:127.0.0.1:{mav_port}",
+            "--video-port",
+            str(video_port),
+            name="sim",
+        )
+        sim.wait_ready()
         rc = proc.wait(timeout=120)
     finally:
         if proc.poll() is None:
