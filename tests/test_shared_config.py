@@ -44,7 +44,7 @@ def test_load_toml_errors(tmp_path):
         load_toml(tmp_path / "missing.toml")
     bad = tmp_path / "bad.toml"
     bad.write_text("a = [1,\n")
-    with pytest.raises(ConfigError, match="bad.toml: TOML syntax error"):
+    with pytest.raises(ConfigError, match=r"bad\.toml: TOML syntax error"):
         load_toml(bad)
 
 
