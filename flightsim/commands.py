@@ -11,8 +11,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import platform
-import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -20,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from camera.config import UserError, in_file
+from camera.runlog import versions
 from flightsim.autopilot import GUIDED, MODE_NAMES, RTL
 from flightsim.jsbsim_vehicle import STALL_ALPHA_RAD, STALL_SPEED_MPS
 from flightsim.scenario import Scenario, load_scenario
@@ -204,7 +203,7 @@ def fly(
         "final_mode": MODE_NAMES.get(sim.autopilot.mode, str(sim.autopilot.mode)),
         "targets_accepted": sim.autopilot.targets_accepted,
         "config": sc.raw,
-        "versions": _versions(),
+        "versions": versions(),
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")
     if plot:
@@ -234,17 +233,6 @@ def cmd_fly(args: argparse.Namespace) -> int:
         f"crashed {s['crashed']} -> {out}"
     )
     return 1 if s["crashed"] else 0
-
-
-def _versions() -> dict[str, str]:
-    import jsbsim
-
-    return {
-        "python": sys.version.split()[0],
-        "numpy": np.__version__,
-        "jsbsim": jsbsim.__version__,
-        "platform": platform.platform(),
-    }
 
 
 def _plot(arr: np.ndarray, sc: Scenario, path: Path, title: str) -> None:

@@ -851,7 +851,8 @@ def write_outputs(
     campaign: Campaign, outcome: CampaignOutcome, out: Path, meta: dict[str, Any]
 ) -> list[dict[str, Any]]:
     """aggregate.csv, aggregate.md, cost_vs_horizon.png and summary.json in ``out``."""
-    from companion.app.experiments import _write_json, versions
+    from camera.runlog import versions
+    from companion.app.experiments import _write_json
 
     rows = aggregate(outcome.records, campaign.metric, campaign.reference)
     try:

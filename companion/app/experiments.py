@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from camera.config import UserError
+from camera.runlog import versions
 from companion.tracking.entropy import DEFAULT_ESTIMATOR, ESTIMATORS, get_estimator
 from companion.tracking.filter import ParticleFilter
 from companion.tracking.motion import RandomWalk
@@ -183,25 +184,6 @@ def plot_kalman(run: dict[str, Any], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def versions() -> dict[str, str]:
-    """Versions of the code and libraries a result depends on."""
-    import platform
-    from importlib import metadata
-
-    import scipy
-
-    try:
-        own = metadata.version("infotrack")
-    except metadata.PackageNotFoundError:
-        own = "unknown"
-    return {
-        "infotrack": own,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "scipy": scipy.__version__,
-    }
 
 
 def _writable(path: Path, flag: str) -> Path:

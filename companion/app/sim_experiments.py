@@ -598,7 +598,8 @@ def plot_experiment(
 
 def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
     """Run ``name`` with the CLI arguments and write --json / --plot / --out."""
-    from companion.app.experiments import _writable, _write_json, versions
+    from camera.runlog import versions
+    from companion.app.experiments import _writable, _write_json
 
     if args.seeds < 1:
         raise UserError(f"--seeds: must be >= 1, got {args.seeds}")
