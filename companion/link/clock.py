@@ -20,6 +20,12 @@ class ClockMap:
         self.offset_s: float | None = None
         self.rtt_s: float | None = None
 
+    def reset(self) -> None:
+        """Forget every estimate: the remote clock restarted (an autopilot reboot)."""
+        self._samples.clear()
+        self.offset_s = None
+        self.rtt_s = None
+
     def add_exchange(self, local_send_s: float, remote_s: float, local_recv_s: float) -> None:
         rtt = local_recv_s - local_send_s
         if rtt < 0 or rtt > 5.0:

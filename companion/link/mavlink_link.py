@@ -360,10 +360,12 @@ class AutopilotLink:
                 self._on_heartbeat(msg)
         elif kind == "ATTITUDE":
             t = msg.time_boot_ms / 1000.0
-            self.timesync.add_arrival(t, now)
-            if not self.poses.add_attitude(
+            restarts = self.poses.clock_restarts
+            if self.poses.add_attitude(
                 t, msg.roll, msg.pitch, msg.yaw, (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
             ):
+                self._on_stamp(t, now, restarts)
+            else:
                 self.status.counters["bad_attitude"] += 1
         elif kind == "GLOBAL_POSITION_INT":
             if self.home is None:
@@ -372,7 +374,10 @@ class AutopilotLink:
             ned = geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, 0.0, self.home)
             ned[2] = -msg.relative_alt / 1000.0
             vel = np.array([msg.vx, msg.vy, msg.vz], float) / 100.0
-            if not self.poses.add_position(t, ned, vel):
+            restarts = self.poses.clock_restarts
+            if self.poses.add_position(t, ned, vel):
+                self._on_stamp(t, now, restarts)
+            else:
                 self.status.counters["bad_position"] += 1
         elif kind == "TIMESYNC":
             if msg.tc1 != 0 and msg.ts1 != 0:
@@ -382,6 +387,14 @@ class AutopilotLink:
             self._home_event.set()
         elif kind == "COMMAND_ACK":
             self.status.acks[msg.command] = (msg.result, now)
+
+    def _on_stamp(self, boot_s: float, local_s: float, restarts_before: int) -> None:
+        """An accepted telemetry stamp: tighten the clock map; a boot-clock restart resets it."""
+        if self.poses.clock_restarts != restarts_before:
+            self.status.counters["clock_restarts"] += 1
+            log.warning("autopilot boot clock went back to %.1f s: reboot? clock map reset", boot_s)
+            self.timesync.reset()
+        self.timesync.add_arrival(boot_s, local_s)
 
     # ------------------------------------------------------------------ service
     def _service_loop(self) -> None:

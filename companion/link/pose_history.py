@@ -18,23 +18,62 @@ from camera.geometry import Pose
 
 
 class _Ring:
-    """Bounded time series of fixed-width float rows, appended in time order."""
+    """Bounded time series of fixed-width float rows, appended in time order.
 
-    def __init__(self, width: int, capacity: int) -> None:
+    A stamp that jumps (more than ``jump_s`` ahead of the last one, or more than ``jump_s``
+    behind it) is held, not appended: one forged or corrupt packet stamped far in the future
+    would otherwise make every later real sample look out of order, and the pose would be lost
+    for good. The jump is taken only when ``confirm`` samples in a row continue from it; a
+    confirmed jump backwards is a clock restart (autopilot reboot) and clears the history.
+    """
+
+    def __init__(self, width: int, capacity: int, jump_s: float = 2.0, confirm: int = 3) -> None:
         self.t = np.full(capacity, np.nan)
         self.v = np.full((capacity, width), np.nan)
         self.capacity = capacity
+        self.jump_s = float(jump_s)
+        self.confirm = int(confirm)
         self.count = 0  # total appended
         self.out_of_order = 0
+        self.held = 0  # stamps that jumped and were not (yet) confirmed
+        self.jumps = 0  # confirmed forward jumps
+        self.restarts = 0  # confirmed backward jumps: the history was cleared
+        self._pending: list[tuple[float, np.ndarray]] = []
 
-    def append(self, t: float, row: np.ndarray) -> bool:
-        if self.count and t <= self.t[(self.count - 1) % self.capacity]:
-            self.out_of_order += 1
-            return False
+    def _push(self, t: float, row: np.ndarray) -> None:
         i = self.count % self.capacity
         self.t[i] = t
         self.v[i] = row
         self.count += 1
+
+    def append(self, t: float, row: np.ndarray) -> bool:
+        """Append a sample; False when it is out of order or held as a jump."""
+        if self.count == 0:
+            self._push(t, row)
+            return True
+        last = self.t[(self.count - 1) % self.capacity]
+        if last < t <= last + self.jump_s:
+            self._pending.clear()
+            self._push(t, row)
+            return True
+        if last - self.jump_s <= t <= last:
+            self.out_of_order += 1
+            return False
+        if self._pending and self._pending[-1][0] < t <= self._pending[-1][0] + self.jump_s:
+            self._pending.append((t, row))
+        else:
+            self._pending = [(t, row)]
+        if len(self._pending) < self.confirm:
+            self.held += 1
+            return False
+        if self._pending[0][0] < last:
+            self.restarts += 1
+            self.count = 0
+        else:
+            self.jumps += 1
+        for tp, rp in self._pending:
+            self._push(tp, rp)
+        self._pending.clear()
         return True
 
     def ordered(self) -> tuple[np.ndarray, np.ndarray]:
@@ -108,6 +147,11 @@ class PoseHistory:
             return False
         with self._lock:
             return self._pos.append(float(t), row)
+
+    @property
+    def clock_restarts(self) -> int:
+        """Confirmed backward jumps of the stamps (autopilot reboots), both streams."""
+        return self._att.restarts + self._pos.restarts
 
     def latest_time(self) -> float | None:
         with self._lock:

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -239,6 +239,15 @@ def companion_link():
     max_examples=30, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
 @given(packets=st.lists(datagram(sys_id=1, comp_id=1), min_size=1, max_size=30))
+@example(  # a finite attitude stamped 46 days ahead: it used to stop the pose history for good
+    packets=[
+        bytes(
+            mavlink.MAVLink_attitude_message(4_000_000_000, 0.1, 0, 0, 0, 0, 0).pack(
+                mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+            )
+        )
+    ]
+)
 def test_companion_link_survives_fuzz_from_a_forged_autopilot(companion_link, packets) -> None:
     """The forged packets claim to be the autopilot (system 1, component 1)."""
     link, tx, addr = companion_link

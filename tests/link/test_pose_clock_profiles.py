@@ -54,6 +54,66 @@ def test_pose_rejects_garbage_and_out_of_order():
     assert h.rejected == 2
 
 
+def _stream(h, times, roll=0.0):
+    return [h.add_attitude(t, roll, 0.0, 0.0) for t in times]
+
+
+def test_one_stamp_from_the_future_does_not_stop_the_stream():
+    """A forged or corrupt ATTITUDE stamped 10^6 s ahead used to make every real sample after it
+    out of order: the pose was lost for good (found by the fuzz test in CI)."""
+    h = PoseHistory()
+    assert all(_stream(h, [0.0, 0.1, 0.2]))
+    assert not h.add_attitude(1e6, 0.3, 0.0, 0.0)  # held, not taken
+    assert all(_stream(h, [0.3, 0.4]))
+    h.add_position(0.4, np.zeros(3), np.zeros(3))
+    s = h.sample(0.4)
+    assert s is not None and s.pose.roll == 0.0
+    assert h.clock_restarts == 0
+
+
+def test_a_confirmed_forward_gap_is_taken_without_loss():
+    h = PoseHistory()
+    _stream(h, [0.0, 0.1])
+    assert _stream(h, [30.0, 30.1, 30.2]) == [False, False, True]  # link back after 30 s
+    for t in (30.0, 30.1, 30.2):
+        h.add_position(t, np.zeros(3), np.zeros(3))
+    assert h.sample(30.05) is not None  # the held samples were kept, not dropped
+    assert h.sample(30.0) is not None
+
+
+def test_an_autopilot_reboot_restarts_the_history():
+    h = PoseHistory()
+    _stream(h, [100.0, 100.1, 100.2])
+    assert _stream(h, [0.5, 0.6, 0.7], roll=0.2) == [False, False, True]
+    assert h.clock_restarts == 1
+    assert all(_stream(h, [0.8], roll=0.2))
+    for t in (0.5, 0.6, 0.7, 0.8):
+        h.add_position(t, np.zeros(3), np.zeros(3))
+    s = h.sample(0.65)
+    assert s is not None and s.pose.roll == pytest.approx(0.2)
+    assert h.sample(100.1) is None  # the old boot's history is gone
+
+
+def test_scattered_forged_stamps_never_confirm_each_other():
+    h = PoseHistory()
+    rng = np.random.default_rng(1)
+    t = 0.0
+    for _ in range(200):
+        t += 0.04
+        assert h.add_attitude(t, 0.0, 0.0, 0.0)
+        assert not h.add_attitude(float(rng.uniform(1e3, 4e6)), 0.0, 0.0, 0.0)
+    assert h.clock_restarts == 0
+
+
+def test_clock_map_reset_forgets_the_offset():
+    c = ClockMap()
+    c.add_exchange(20.0, 110.2, 20.4)
+    c.reset()
+    assert c.to_boot(1.0) is None
+    c.add_arrival(remote_stamp_s=1.0, local_recv_s=50.0)
+    assert c.to_boot(50.0) == pytest.approx(1.0)
+
+
 def test_pose_ring_keeps_the_newest():
     h = PoseHistory(capacity=8)
     for k in range(20):
