@@ -18,7 +18,9 @@ Two modes compute the same estimator:
   weights instead of resampling inside the horizon; each step has one triangulation, one mixture sum
   ``sum_j w_j p(x_i | x_j)`` as a matrix product for all weight columns, and all entropies as
   one array operation. Columns that are provably identical (candidates sharing a control prefix,
-  samples that saw nothing from the same parent) are computed once.
+  samples that saw nothing from the same parent) are computed once. ``mixture="float32"``
+  (default) takes the dense mixture's kernel and product in float32 (``_dense_mixture32``: the
+  step entropies agree with ``mixture="exact"``, the float64 reference, to ~1e-7 nats).
 
 ``tie_break="distance"``: when candidates cannot be told apart from the best (the mean of their
 paired cost difference over the same sampled sequences is within its 3-sigma bound), choose among
@@ -52,12 +54,22 @@ from companion.tracking.entropy import piecewise_linear
 from companion.tracking.particles import ParticleSet, normalize_log_weights
 from companion.tracking.resampling import systematic
 
+try:  # optional compiled kernel exponents (the ``fast`` extra); the numpy version is the reference
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
 MODES = ("fast", "faithful")
 TIE_BREAKS = ("none", "distance")
+MIXTURES = ("float32", "exact")
 TRUNCATE_SIGMAS = 6.0  # mixture terms beyond 6 sigma (< 2e-8 of the peak) are dropped
 EXP_FLOOR = -80.0  # weight terms below exp(-80) relative to the largest are 0
 KERNEL_EXP_CLIP = -700.0  # as tracking.motion.EXP_CLIP
 DENSE_BLOCK = 1 << 20  # kernel entries per row block of the dense mixture
+DENSE32_BLOCK = 1 << 20  # kernel entries per row block of the float32 dense mixture (cache-sized)
+F32_EXP_CLIP = -43.0  # float32 kernel terms below exp(-43) of their row's largest are 0 ...
+F32_WEIGHT_FLOOR = -43.0  # ... and weights below exp(-43) of their column's largest: products stay
+#   above exp(-86) > 1.2e-38, the smallest normal float32 (subnormals make the product ~100x slower)
 SPARSE_PAIR_SHARE = 0.1  # sparse mixture when fewer than this share of pairs are in reach
 
 
@@ -75,6 +87,7 @@ class RhcConfig:
     max_samples: int = 100
     sample_batch: int = 10
     tie_break: str = "none"
+    mixture: str = "float32"
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -87,6 +100,8 @@ class RhcConfig:
             raise ValueError("dt_s must be > 0")
         if self.tie_break not in TIE_BREAKS:
             raise ValueError(f"tie_break must be one of {TIE_BREAKS}, got {self.tie_break!r}")
+        if self.mixture not in MIXTURES:
+            raise ValueError(f"mixture must be one of {MIXTURES}, got {self.mixture!r}")
 
 
 def candidate_controls(u_max: float, n_u: int, n_c: int, horizon_steps: int) -> np.ndarray:
@@ -396,6 +411,8 @@ class RecedingHorizonPlanner:
             empty = np.flatnonzero(np.diff(kern.indptr) == 0)
             if len(empty):
                 mix[empty] = self._dense_kernel(x[empty], means, var) @ wcomp
+        elif self.config.mixture == "float32":
+            return _dense_mixture32(x, means, var, wcomp) + shift[None, :]
         else:
             mix = np.empty((len(x), wcomp.shape[1]))
             rows = max(1, DENSE_BLOCK // max(len(means), 1))
@@ -419,6 +436,94 @@ class RecedingHorizonPlanner:
         arg *= 0.5 / var
         np.maximum(arg, KERNEL_EXP_CLIP, out=arg)
         return np.exp(arg, out=arg)
+
+
+def _dense_mixture32(x: np.ndarray, means: np.ndarray, var: float, wcomp: np.ndarray) -> np.ndarray:
+    """``log(K @ wcomp) - log(2 pi var)`` for the Gaussian kernel ``K_ij = exp(-|x_i - m_j|^2 / 2
+    var)`` in float32: exp and the matrix product (about 10x and 2x faster than in float64).
+
+    Each kernel row is scaled by its largest entry ``exp(a_i)`` (the nearest component) and each
+    weight column (already scaled to a largest entry of 1) keeps its entries down to
+    ``exp(F32_WEIGHT_FLOOR)``; kernel terms below ``exp(F32_EXP_CLIP)`` of their row's largest and
+    weights below the floor are exactly 0. The two exponents sum to more than -87.3 (the smallest
+    normal float32), so no product is subnormal (subnormal arithmetic makes the product ~100x
+    slower on x86). Error against the exact float64 kernel: kept terms are within ~1e-6 relative
+    (float32 rounding of exponent, exp and sum); the dropped ones sum to at most
+    ``K (exp(F32_EXP_CLIP) + exp(F32_WEIGHT_FLOOR))`` in units of (row scale) x (column's largest
+    weight), ~1e-14 for K = 5000: values that far below a column's peak weigh nothing in the
+    entropy (``tests/planning/test_rhc.py`` checks the entropies against the exact path). A column
+    with no kept term at all is recomputed with the exact kernel.
+    """
+    n, k = len(x), len(means)
+    scale = 0.5 / var
+    w32 = np.where(wcomp >= math.exp(F32_WEIGHT_FLOOR), wcomp, 0.0).astype(np.float32)
+    out32 = np.empty((n, wcomp.shape[1]), np.float32)
+    rows = max(1, DENSE32_BLOCK // max(k, 1))
+    arg = np.empty((min(rows, n), k), np.float32)
+    row_max = np.empty(n)
+    for r0 in range(0, n, rows):
+        r1 = min(n, r0 + rows)
+        a = arg[: r1 - r0]
+        _kernel_exponents32(x[r0:r1], means, scale, F32_EXP_CLIP, a, row_max[r0:r1])
+        np.exp(a, out=a)
+        np.matmul(a, w32, out=out32[r0:r1])
+    out = out32.astype(np.float64)
+    dead = np.flatnonzero(~np.any(out > 0.0, axis=0))
+    with np.errstate(divide="ignore"):
+        np.log(out, out=out)
+    out += row_max[:, None]
+    if len(dead):  # pragma: no cover - needs every point beyond 9 sigma of the column's mass
+        with np.errstate(divide="ignore"):
+            exact = RecedingHorizonPlanner._dense_kernel(x, means, var) @ wcomp[:, dead]
+            out[:, dead] = np.log(exact)
+    return out - math.log(2.0 * math.pi * var)
+
+
+def _kernel_exponents32_numpy(
+    x: np.ndarray,
+    means: np.ndarray,
+    scale: float,
+    clip: float,
+    out: np.ndarray,
+    row_max: np.ndarray,
+) -> None:
+    """Reference for the compiled version: ``out_ij = a_ij - max_j a_ij`` (float32, ``-inf`` below
+    ``clip``) and ``row_max_i = max_j a_ij`` with ``a_ij = -scale |x_i - m_j|^2`` (float64)."""
+    d2 = (x[:, None, 0] - means[None, :, 0]) ** 2 + (x[:, None, 1] - means[None, :, 1]) ** 2
+    d_min = d2.min(axis=1)
+    row_max[:] = -scale * d_min
+    a = (d_min[:, None] - d2) * scale
+    a[a < clip] = -np.inf
+    out[:] = a
+
+
+if numba is not None:
+
+    @numba.njit(cache=False, error_model="numpy")
+    def _kernel_exponents32(
+        x: np.ndarray,
+        means: np.ndarray,
+        scale: float,
+        clip: float,
+        out: np.ndarray,
+        row_max: np.ndarray,
+    ) -> None:
+        k = means.shape[0]
+        m0 = means[:, 0].copy()
+        m1 = means[:, 1].copy()
+        for i in range(x.shape[0]):
+            x0, x1 = x[i, 0], x[i, 1]
+            d_min = np.inf
+            for j in range(k):
+                d = (x0 - m0[j]) ** 2 + (x1 - m1[j]) ** 2
+                d_min = min(d_min, d)
+            row_max[i] = -scale * d_min
+            for j in range(k):
+                a = (d_min - ((x0 - m0[j]) ** 2 + (x1 - m1[j]) ** 2)) * scale
+                out[i, j] = a if a >= clip else -np.inf
+
+else:  # pragma: no cover
+    _kernel_exponents32 = _kernel_exponents32_numpy
 
 
 def _pairs_within_reach(x: np.ndarray, means: np.ndarray, reach: float) -> float:

@@ -208,3 +208,77 @@ def test_compiled_entropy_backend_equals_numpy_reference():
     got = entropy_columns(tri, lv, backend="compiled")
     assert np.isnan(ref[7]) and np.isnan(got[7])
     assert np.allclose(got, ref, atol=1e-10, equal_nan=True)
+
+
+def test_compiled_kernel_exponents_equal_numpy_reference():
+    from companion.planning import rhc
+
+    assert rhc.numba is not None
+    rng = np.random.default_rng(13)
+    x = rng.normal(0.0, 20.0, (70, 2))
+    means = rng.normal(0.0, 20.0, (90, 2))
+    got, ref = np.empty((70, 90), np.float32), np.empty((70, 90), np.float32)
+    gmax, rmax = np.empty(70), np.empty(70)
+    rhc._kernel_exponents32(x, means, 0.1, rhc.F32_EXP_CLIP, got, gmax)
+    rhc._kernel_exponents32_numpy(x, means, 0.1, rhc.F32_EXP_CLIP, ref, rmax)
+    assert np.isneginf(ref).any() and np.isfinite(ref).any()  # both sides of the clip
+    assert np.array_equal(np.isneginf(got), np.isneginf(ref))
+    fin = np.isfinite(ref)
+    assert np.allclose(got[fin], ref[fin], atol=1e-5) and np.allclose(gmax, rmax)
+
+
+@pytest.mark.parametrize("spread_m", [3.0, 12.0])  # both dense
+def test_float32_mixture_matches_exact_where_it_matters(spread_m):
+    """The float32 kernel against the float64 one: within 1e-5 in log wherever the value is within
+    exp(-25) of the column's largest (the weights of the entropy); negligible or 0 below."""
+    rng = np.random.default_rng(14)
+    x_old = rng.normal(0, spread_m, (600, 2))
+    x_new = MOTION.sample(x_old, 1.0, rng)
+    lw = np.column_stack(
+        [
+            rng.normal(0, 2, 600),
+            -0.5 * (np.hypot(x_old[:, 0] - spread_m, x_old[:, 1]) / 0.5) ** 2,  # concentrated
+            np.where(np.arange(600) < 5, 0.0, -60.0),  # five particles carry it all
+        ]
+    )
+    exact = RecedingHorizonPlanner(
+        CoordinatedTurn(0.2), MOTION, SENSOR, RhcConfig(mixture="exact")
+    )._mixture(x_new, x_old, lw, 1.0)
+    fast = RecedingHorizonPlanner(CoordinatedTurn(0.2), MOTION, SENSOR)._mixture(
+        x_new, x_old, lw, 1.0
+    )
+    assert np.all(np.isfinite(exact))
+    near = exact >= exact.max(axis=0)[None, :] - 25.0
+    assert np.count_nonzero(~near) > 0
+    assert np.allclose(fast[near], exact[near], atol=1e-5, rtol=0.0)
+    far = ~near
+    assert np.all(fast[far] <= exact.max(axis=0)[None, :].repeat(600, 0)[far] - 24.0)
+
+
+@pytest.mark.parametrize("cloud", ["spread", "tight"])
+def test_float32_plan_entropies_match_exact_path(cloud):
+    """The whole fast plan with the float32 mixture against the exact (float64) mixture, the same
+    random numbers: every sampled step entropy within 1e-6 nats, detections identical."""
+    rng = np.random.default_rng(15)
+    n = 400
+    if cloud == "spread":
+        pts = rng.uniform([-100.0, -100.0], [150.0, 150.0], (n, 2))
+    else:
+        pts = rng.normal([60.0, 40.0], [6.0, 3.0], (n, 2))
+    lw = rng.normal(0.0, 0.3, n)
+    cfg = {"n_u": 3, "n_c": 2, "horizon_steps": 4}
+    evs = [
+        RecedingHorizonPlanner(
+            CoordinatedTurn(0.2), MOTION, SENSOR, RhcConfig(mixture=m, **cfg)
+        ).evaluate(STATE, pts, lw, candidate_controls(0.2, 3, 2, 4), np.random.default_rng(16), 16)
+        for m in ("float32", "exact")
+    ]
+    assert evs[1].detected.any()
+    assert np.array_equal(evs[0].detected, evs[1].detected)
+    assert np.all(np.isfinite(evs[1].step_entropy))
+    assert np.allclose(evs[0].step_entropy, evs[1].step_entropy, atol=1e-6, rtol=0.0)
+
+
+def test_mixture_option_is_validated():
+    with pytest.raises(ValueError, match="mixture"):
+        RhcConfig(mixture="float16")
