@@ -319,7 +319,7 @@ class RecedingHorizonPlanner:
         n_samples: int,
     ) -> Evaluation:
         dt = self.config.dt_s
-        motion = self.motion
+        motion = _ComponentsMemo.wrap(self.motion)  # each step's components serve twice
         c, t = controls.shape
         s_n = n_samples
         uniforms = rng.random((t, s_n, N_UNIFORMS))
@@ -342,7 +342,7 @@ class RecedingHorizonPlanner:
             parents = uid[parent_gid[rep]]  # (G, S) parent column of each (group, sample)
             used, inv = np.unique(parents, return_inverse=True)
             inv = inv.reshape(parents.shape)
-            log_mix = self._mixture(x, x_prev, cols[:, used], dt)  # (N, U)
+            log_mix = self._mixture(x, x_prev, cols[:, used], dt, motion)  # (N, U)
             new_cols, new_logf = [], []
             n_new = 0
             new_uid = np.empty(parents.shape, int)
@@ -387,13 +387,18 @@ class RecedingHorizonPlanner:
         return Evaluation(ent.sum(axis=2), ent, det)
 
     def _mixture(
-        self, x: np.ndarray, x_old: np.ndarray, log_w: np.ndarray, dt: float
+        self,
+        x: np.ndarray,
+        x_old: np.ndarray,
+        log_w: np.ndarray,
+        dt: float,
+        motion: Any = None,
     ) -> np.ndarray:
         """log sum_j w_j p(x_i | x_old_j) for every column of log-weights (N_old, U) -> (N, U),
         one matrix product over the motion model's Gaussian components: dense for compact
         clouds, truncated at ``TRUNCATE_SIGMAS`` (sparse, KD-tree pairs) for spread ones, with
         rows that have no component within reach done exactly."""
-        motion = self.motion
+        motion = self.motion if motion is None else motion
         means, clw, parent = motion.components(x_old, dt)
         var = motion.variance(dt)
         shift = np.max(log_w, axis=0)
@@ -436,6 +441,44 @@ class RecedingHorizonPlanner:
         arg *= 0.5 / var
         np.maximum(arg, KERNEL_EXP_CLIP, out=arg)
         return np.exp(arg, out=arg)
+
+
+class _ComponentsMemo:
+    """The motion model with ``components(x, dt)`` remembered for the last particle array.
+
+    The fast loop needs the components of each step's particles twice, to sample the next step
+    (``sample`` calls ``self.components``) and for the mixture; for road motion they cost a road
+    projection each. Arrays are recognised by their memory (data pointer, shape, strides; the
+    array is kept referenced so the memory cannot be reused) and ``dt``; the loop never writes
+    to them. Everything else is the wrapped model's.
+    """
+
+    def __init__(self, motion: Any) -> None:
+        self._motion = motion
+        self._key: tuple | None = None
+        self._held: np.ndarray | None = None
+        self._value: Any = None
+
+    @staticmethod
+    def wrap(motion: Any) -> Any:
+        """The memo when ``motion`` samples through its own ``components``, else ``motion``."""
+        from companion.tracking.motion import IsotropicMixtureMotion
+
+        return _ComponentsMemo(motion) if isinstance(motion, IsotropicMixtureMotion) else motion
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._motion, name)
+
+    def components(self, x_old: np.ndarray, dt: float) -> Any:
+        x = np.asarray(x_old, float)
+        key = (x.__array_interface__["data"][0], x.shape, x.strides, float(dt))
+        if key != self._key:
+            self._value = self._motion.components(x, dt)
+            self._key, self._held = key, x
+        return self._value
+
+    def sample(self, positions: np.ndarray, dt: float, rng: np.random.Generator) -> np.ndarray:
+        return type(self._motion).sample(self, positions, dt, rng)
 
 
 def _dense_mixture32(x: np.ndarray, means: np.ndarray, var: float, wcomp: np.ndarray) -> np.ndarray:

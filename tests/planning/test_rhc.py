@@ -282,3 +282,32 @@ def test_float32_plan_entropies_match_exact_path(cloud):
 def test_mixture_option_is_validated():
     with pytest.raises(ValueError, match="mixture"):
         RhcConfig(mixture="float16")
+
+
+def test_components_memo_samples_as_the_motion_model_and_computes_once():
+    from camera.roads import Road, RoadNetwork
+    from companion.planning.rhc import _ComponentsMemo
+    from companion.tracking.motion import RoadMotion
+
+    road = RoadNetwork([Road(np.array([[-100.0, -80.0], [50.0, 60.0]]), direction="both")])
+    motion = RoadMotion(road, 15.0, 5.0)
+    calls = []
+
+    class Counting(RoadMotion):
+        def components(self, x_old, dt):
+            calls.append(len(x_old))
+            return super().components(x_old, dt)
+
+    counted = Counting(road, 15.0, 5.0)
+    memo = _ComponentsMemo.wrap(counted)
+    x = np.random.default_rng(17).normal([0.0, 0.0], 20.0, (300, 2))
+    ref = motion.sample(x, 1.0, np.random.default_rng(18))
+    got = memo.sample(x, 1.0, np.random.default_rng(18))
+    assert np.array_equal(got, ref)
+    for a, b in zip(memo.components(x, 1.0), motion.components(x, 1.0), strict=True):
+        assert np.array_equal(a, b)
+    assert calls == [300]  # sampled and asked again: computed once
+    memo.components(x.copy(), 1.0)  # other memory: computed again
+    memo.components(x, 0.5)  # other dt: computed again
+    assert calls == [300, 300, 300]
+    assert memo.radius(1.0) == motion.radius(1.0)  # the rest is the model's
