@@ -65,7 +65,7 @@ class ExperimentSpec:
 
 
 def paper_specs(
-    n_samples: int = 20, mode: str = "fast", tie_break: str = "distance"
+    n_samples: int = 20, mode: str = "fast", tie_break: str = "intercept"
 ) -> dict[str, ExperimentSpec]:
     """The three experiments with the paper's values (Tables 2, Simulations 2-4)."""
     common = {"n_u": 5, "n_samples": n_samples, "mode": mode, "tie_break": tie_break}
@@ -689,9 +689,11 @@ def _register(name: str, help_text: str) -> Any:
         )
         p.add_argument(
             "--tie-break",
-            choices=("distance", "none"),
-            default="distance",
-            help="RHC choice among statistically tied candidates (default distance)",
+            choices=("intercept", "distance", "none"),
+            default="intercept",
+            help="RHC choice among statistically tied candidates: intercept (soonest in view "
+            "under a base policy beyond the horizon, the default), distance (ending nearest the "
+            "predicted target) or none (the paper's plain argmin)",
         )
         p.add_argument(
             "--duration-s", type=float, default=None, help="override the scenario duration"

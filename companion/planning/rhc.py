@@ -27,7 +27,12 @@ paired cost difference over the same sampled sequences is within its 3-sigma bou
 those the one ending nearest the predicted target mean at the end
 of the horizon. Without it a target beyond the horizon's reach makes every candidate cost the
 same and the choice is noise (the finite horizon's myopia); with it the plane closes in until the
-entropy costs differ. ``none`` (default) is the paper's plain argmin.
+entropy costs differ. ``tie_break="intercept"`` ranks the tied candidates by a cost-to-go instead:
+how many steps a base policy flown from each candidate's end state needs to bring the predicted
+target into the footprint (``planning.terminal``, a rollout heuristic), then by the distance. After
+an overflight, when the target is behind the aircraft and out of every candidate's reach, it turns
+back at once instead of flying on toward where the target will be. ``none`` (default) is the
+paper's plain argmin.
 
 ``adaptive``: draw further batches of samples until the best candidate's 3-sigma interval
 separates from the runner-up's or ``max_samples`` is reached (end of section III-A).
@@ -49,6 +54,7 @@ from scipy.spatial import cKDTree
 from camera.geometry import Pose
 from companion.planning.pl_entropy import entropy_columns, triangulate
 from companion.planning.platform import CoordinatedTurn, PlatformState, Rollout
+from companion.planning.terminal import predicted_track, time_to_view
 from companion.tracking.camera_sensor import N_UNIFORMS, CameraSensor
 from companion.tracking.entropy import piecewise_linear
 from companion.tracking.particles import ParticleSet, normalize_log_weights
@@ -60,7 +66,7 @@ except ImportError:  # pragma: no cover
     numba = None
 
 MODES = ("fast", "faithful")
-TIE_BREAKS = ("none", "distance")
+TIE_BREAKS = ("none", "distance", "intercept")
 MIXTURES = ("float32", "exact")
 TRUNCATE_SIGMAS = 6.0  # mixture terms beyond 6 sigma (< 2e-8 of the peak) are dropped
 EXP_FLOOR = -80.0  # weight terms below exp(-80) relative to the largest are 0
@@ -87,6 +93,7 @@ class RhcConfig:
     max_samples: int = 100
     sample_batch: int = 10
     tie_break: str = "none"
+    terminal_horizon_s: float = 40.0  # how far the "intercept" tie-break's base policy looks
     mixture: str = "float32"
 
     def __post_init__(self) -> None:
@@ -227,16 +234,13 @@ class RecedingHorizonPlanner:
         mean, bound = cost_statistics(ev.costs)
         best = int(np.argmin(mean))
         rollout = self.platform.rollout(state, controls, cfg.dt_s)
-        if cfg.tie_break == "distance":
+        if cfg.tie_break != "none":
             # paired differences over the same sampled sequences (common random numbers)
             diff = ev.costs - ev.costs[best]
             d_mean, d_bound = cost_statistics(diff)
             tied = d_mean <= d_bound
             if np.count_nonzero(tied) > 1:
-                aim = self.predicted_mean(positions, log_weights, rng)
-                end = np.stack([rollout.north[:, -1], rollout.east[:, -1]], axis=1)
-                dist = np.where(tied, np.linalg.norm(end - aim, axis=1), np.inf)
-                best = int(np.argmin(dist))
+                best = self._break_tie(state, positions, log_weights, rollout, tied, rng)
         return Plan(
             controls,
             best,
@@ -256,6 +260,48 @@ class RecedingHorizonPlanner:
         for _ in range(self.config.horizon_steps):
             x = self.motion.sample(x, self.config.dt_s, rng)
         return np.exp(normalize_log_weights(np.asarray(log_weights, float))) @ x
+
+    def _break_tie(
+        self,
+        state: PlatformState,
+        positions: np.ndarray,
+        log_weights: np.ndarray,
+        rollout: Rollout,
+        tied: np.ndarray,
+        rng: np.random.Generator,
+    ) -> int:
+        """Among ``tied`` candidates: "distance", the one ending nearest the predicted target
+        mean; "intercept", the one from whose end the base policy of ``planning.terminal`` sees
+        the predicted target soonest (then nearest)."""
+        cfg = self.config
+        ti = np.flatnonzero(tied)
+        end = np.stack([rollout.north[ti, -1], rollout.east[ti, -1]], axis=1)
+        if cfg.tie_break == "distance":
+            aim = self.predicted_mean(positions, log_weights, rng)
+            return int(ti[np.argmin(np.linalg.norm(end - aim, axis=1))])
+        track = predicted_track(
+            self.motion,
+            positions,
+            log_weights,
+            cfg.dt_s,
+            cfg.horizon_steps,
+            math.ceil(cfg.terminal_horizon_s / cfg.dt_s),
+            rng,
+        )
+        seconds = time_to_view(
+            self.sensor.camera,
+            rollout.north[ti, -1],
+            rollout.east[ti, -1],
+            rollout.yaw[ti, -1],
+            state.speed_mps,
+            state.altitude_m,
+            track,
+            cfg.dt_s,
+            self.platform.u_max,
+        )
+        aim = track[0]
+        order = np.lexsort((np.linalg.norm(end - aim, axis=1), seconds))
+        return int(ti[order[0]])
 
     def evaluate(
         self,

@@ -284,6 +284,39 @@ def test_mixture_option_is_validated():
         RhcConfig(mixture="float16")
 
 
+def test_intercept_tie_break_turns_back_toward_a_target_left_behind():
+    """After an overflight the target is behind, out of every candidate's reach: all tie. The
+    intercept tie-break starts the turn back at once (full rate); the distance one flies on
+    (the straight candidate ends nearest the target's predicted position 6 s on)."""
+    rng = np.random.default_rng(2)
+    pts = rng.normal([-50.0, 0.0], 3.0, (300, 2))  # 50 m behind the aircraft heading north
+    track = RoadLike(np.array([15.0, 0.0]))  # the target drives north too, at 15 m/s
+    chosen = {}
+    for tie in ("distance", "intercept"):
+        planner = RecedingHorizonPlanner(
+            CoordinatedTurn(0.2), track, SENSOR, RhcConfig(tie_break=tie)
+        )
+        plan = planner.plan(STATE, pts, np.zeros(300), np.random.default_rng(3))
+        straight = int(np.flatnonzero(np.all(plan.controls == 0.0, axis=1))[0])
+        assert plan.p_detect[straight] == 0.0 and plan.p_detect[plan.best] == 0.0
+        chosen[tie] = plan.controls[plan.best]
+
+    assert abs(chosen["intercept"][0]) == pytest.approx(0.2)
+    assert chosen["distance"][0] == 0.0
+
+
+class RoadLike(RandomWalk):
+    """A random walk with a constant drift: a target driving on a straight road."""
+
+    def __init__(self, velocity_ne: np.ndarray) -> None:
+        super().__init__(var_per_s=1.0)
+        self.velocity = np.asarray(velocity_ne, float)
+
+    def components(self, x_old, dt):
+        x, lw, parent = super().components(x_old, dt)
+        return x + self.velocity * dt, lw, parent
+
+
 def test_components_memo_samples_as_the_motion_model_and_computes_once():
     from camera.roads import Road, RoadNetwork
     from companion.planning.rhc import _ComponentsMemo
