@@ -146,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
         target = ground[0] if ok[0] else pose.position_ned[:2]
     heading = math.radians(args.target_heading_deg)
     img = renderer.render(pose, target, heading, np.random.default_rng(args.seed))
-    dets = classifier.detect(img, camera, pose.altitude_m)
+    dets = classifier.detect(img, camera, camera.viewing_range(pose))
     truth_px, _ = renderer.target_pixels(pose, target, heading)
     out = Path(args.out)
     try:

@@ -389,6 +389,15 @@ class CameraModel:
         return ground, valid
 
     # ---- footprint ----------------------------------------------------------------------------
+    def viewing_range(self, pose: Pose) -> float | None:
+        """Distance (m) from the camera to the ground along the optical axis: the altitude for a
+        nadir camera, the slant range for a tilted one; None if the axis misses the ground."""
+        centre = np.array([[(self.width - 1) / 2.0, (self.height - 1) / 2.0]])
+        ground, ok = self.back_project(pose, centre)
+        if not bool(ok[0]):
+            return None
+        return float(np.linalg.norm(np.append(ground[0], 0.0) - pose.position_ned))
+
     def footprint(self, pose: Pose, max_range_m: float | None = None) -> Footprint:
         """The ground polygon seen by the camera (see the module docstring for clipping);
         ``max_range_m`` overrides ``footprint_max_range_m``."""

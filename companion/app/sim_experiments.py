@@ -213,7 +213,9 @@ class _FullFidelityDetector:
         self.camera = sim.scenario.camera
 
     def __call__(self, frame: Any) -> np.ndarray | None:
-        dets = self.classifier.detect(frame.image, self.camera, frame.pose.altitude_m)
+        dets = self.classifier.detect(
+            frame.image, self.camera, self.camera.viewing_range(frame.pose)
+        )
         if not dets:
             return None
         return np.asarray(max(dets, key=lambda d: d.score).bearing, float)

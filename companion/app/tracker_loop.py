@@ -114,16 +114,9 @@ class FrameTracker:
         self._unexplained.clear()
 
     def viewing_range(self, pose: Pose) -> float | None:
-        """Distance from the camera to the ground along the optical axis: the classifier's blob
-        area limits scale with it (for a nadir camera it is the altitude; for a tilted one the
-        slant range, so distant targets are not rejected as too small). None if the axis misses
-        the ground (the classifier then uses its fixed pixel limits)."""
-        centre = np.array([[(self.camera.width - 1) / 2.0, (self.camera.height - 1) / 2.0]])
-        ground, ok = self.camera.back_project(pose, centre)
-        if not bool(ok[0]):
-            return None
-        d = np.append(ground[0], 0.0) - pose.position_ned
-        return float(np.linalg.norm(d))
+        """The classifier's blob area limits scale with the distance along the optical axis (the
+        slant range for a tilted camera, so distant targets are not rejected as too small)."""
+        return self.camera.viewing_range(pose)
 
     def process(self, time_s: float, image: np.ndarray, pose: Pose) -> FrameResult | None:
         """One frame at its own time with the pose at that time; None if out of order."""

@@ -273,3 +273,15 @@ def test_bearing_in_footprint_agrees_with_separate_calls(dist, h) -> None:
     pts3 = np.column_stack([pts, np.zeros(len(pts))])
     np.testing.assert_allclose(cam.predicted_bearing(pose, pts3)[0], ref_angles, atol=1e-12)
     assert inside.any() == (h > 0)
+
+
+def test_viewing_range_is_the_slant_range_along_the_optical_axis():
+    pose = Pose(np.array([0.0, 0.0, -150.0]), 0.0, 0.0, 0.3)
+    nadir = CameraModel(640, 480, hfov_rad=math.radians(40.0))
+    assert nadir.viewing_range(pose) == pytest.approx(150.0)
+    tilted = CameraModel(
+        640, 480, hfov_rad=math.radians(40.0), mount_rpy_rad=(math.radians(-50.0), 0.0, 0.0)
+    )
+    assert tilted.viewing_range(pose) == pytest.approx(150.0 / math.cos(math.radians(50.0)))
+    level = CameraModel(640, 480, mount_rpy_rad=(0.0, math.radians(90.0), 0.0))  # at the horizon
+    assert level.viewing_range(pose) is None
