@@ -72,7 +72,8 @@ TRUNCATE_SIGMAS = 6.0  # mixture terms beyond 6 sigma (< 2e-8 of the peak) are d
 EXP_FLOOR = -80.0  # weight terms below exp(-80) relative to the largest are 0
 KERNEL_EXP_CLIP = -700.0  # as tracking.motion.EXP_CLIP
 DENSE_BLOCK = 1 << 20  # kernel entries per row block of the dense mixture
-DENSE32_BLOCK = 1 << 20  # kernel entries per row block of the float32 dense mixture (cache-sized)
+DENSE32_BLOCK = 1 << 23  # float32 kernel entries per row block (32 MB): few BLAS calls, as each
+#   threaded call waits for its slowest thread (2-4x slower plans on a loaded 2-core machine)
 F32_EXP_CLIP = -43.0  # float32 kernel terms below exp(-43) of their row's largest are 0 ...
 F32_WEIGHT_FLOOR = -43.0  # ... and weights below exp(-43) of their column's largest: products stay
 #   above exp(-86) > 1.2e-38, the smallest normal float32 (subnormals make the product ~100x slower)
