@@ -74,6 +74,8 @@ KERNEL_EXP_CLIP = -700.0  # as tracking.motion.EXP_CLIP
 DENSE_BLOCK = 1 << 20  # kernel entries per row block of the dense mixture
 DENSE32_BLOCK = 1 << 23  # float32 kernel entries per row block (32 MB): few BLAS calls, as each
 #   threaded call waits for its slowest thread (2-4x slower plans on a loaded 2-core machine)
+SMALL_PRODUCT = 1 << 26  # float32 products with fewer multiply-adds are compiled loops, not BLAS:
+#   a threaded BLAS call leaves its worker threads spinning, which halves a loaded machine's speed
 F32_EXP_CLIP = -43.0  # float32 kernel terms below exp(-43) of their row's largest are 0 ...
 F32_WEIGHT_FLOOR = -43.0  # ... and weights below exp(-43) of their column's largest: products stay
 #   above exp(-86) > 1.2e-38, the smallest normal float32 (subnormals make the product ~100x slower)
@@ -551,12 +553,16 @@ def _dense_mixture32(x: np.ndarray, means: np.ndarray, var: float, wcomp: np.nda
     rows = max(1, DENSE32_BLOCK // max(k, 1))
     arg = np.empty((min(rows, n), k), np.float32)
     row_max = np.empty(n)
+    small = numba is not None and float(n) * k * wcomp.shape[1] <= SMALL_PRODUCT
     for r0 in range(0, n, rows):
         r1 = min(n, r0 + rows)
         a = arg[: r1 - r0]
         _kernel_exponents32(x[r0:r1], means, scale, F32_EXP_CLIP, a, row_max[r0:r1])
         np.exp(a, out=a)
-        np.matmul(a, w32, out=out32[r0:r1])
+        if small:
+            _matmul_skip_zeros(a, w32, out32[r0:r1])
+        else:
+            np.matmul(a, w32, out=out32[r0:r1])
     out = out32.astype(np.float64)
     dead = np.flatnonzero(~np.any(out > 0.0, axis=0))
     with np.errstate(divide="ignore"):
@@ -611,6 +617,17 @@ if numba is not None:
             for j in range(k):
                 a = (d_min - ((x0 - m0[j]) ** 2 + (x1 - m1[j]) ** 2)) * scale
                 out[i, j] = a if a >= clip else -np.inf
+
+    @numba.njit(cache=False, error_model="numpy")
+    def _matmul_skip_zeros(a: np.ndarray, w: np.ndarray, out: np.ndarray) -> None:
+        """``out = a @ w`` (float32), skipping the zero (truncated) kernel entries of ``a``."""
+        out[:] = 0.0
+        for i in range(a.shape[0]):
+            for j in range(a.shape[1]):
+                aij = a[i, j]
+                if aij != 0.0:
+                    for u in range(w.shape[1]):
+                        out[i, u] += aij * w[j, u]
 
 else:  # pragma: no cover
     _kernel_exponents32 = _kernel_exponents32_numpy

@@ -227,10 +227,16 @@ def test_compiled_kernel_exponents_equal_numpy_reference():
     assert np.allclose(got[fin], ref[fin], atol=1e-5) and np.allclose(gmax, rmax)
 
 
+@pytest.mark.parametrize("product", ["compiled", "blas"])
 @pytest.mark.parametrize("spread_m", [3.0, 12.0])  # both dense
-def test_float32_mixture_matches_exact_where_it_matters(spread_m):
+def test_float32_mixture_matches_exact_where_it_matters(spread_m, product, monkeypatch):
     """The float32 kernel against the float64 one: within 1e-5 in log wherever the value is within
-    exp(-25) of the column's largest (the weights of the entropy); negligible or 0 below."""
+    exp(-25) of the column's largest (the weights of the entropy); negligible or 0 below. Both
+    float32 products: the compiled loop (small problems) and BLAS."""
+    from companion.planning import rhc
+
+    monkeypatch.setattr(rhc, "SMALL_PRODUCT", 1 << 40 if product == "compiled" else 0)
+    monkeypatch.setattr(rhc, "DENSE32_BLOCK", 1 << 14)  # several row blocks
     rng = np.random.default_rng(14)
     x_old = rng.normal(0, spread_m, (600, 2))
     x_new = MOTION.sample(x_old, 1.0, rng)
