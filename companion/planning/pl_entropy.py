@@ -194,7 +194,8 @@ def entropy_columns(
     with np.errstate(invalid="ignore"):
         vals[: tri.n_real] = np.exp(lv - np.where(ok, mx, 0.0)[None, :])
     s = tri.simplices
-    gv = _g(vals)
+    gv = np.zeros_like(vals)
+    gv[: tri.n_real] = _g(vals[: tri.n_real])  # G(0) = 0 at the virtual points
     if backend == "auto":
         backend = "compiled" if numba is not None else "numpy"
     if backend == "compiled":
