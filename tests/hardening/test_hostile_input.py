@@ -205,6 +205,14 @@ def test_nan_message_interval_is_denied_and_the_stream_keeps_going(sim_endpoint)
         f"udpout:{addr[0]}:{addr[1]}", source_system=255, source_component=190
     )
     try:
+        # a known state first: the module's fuzz examples may have switched the stream off
+        client.mav.command_long_send(
+            1, 1, 511, 0, mavlink.MAVLINK_MSG_ID_ATTITUDE, 1e5, 0, 0, 0, 0, 0
+        )
+        time.sleep(0.02)
+        ep.service()
+        ack = client.recv_match(type="COMMAND_ACK", blocking=True, timeout=2.0)
+        assert ack is not None and ack.result == mavlink.MAV_RESULT_ACCEPTED
         for p1, p2 in ((mavlink.MAVLINK_MSG_ID_ATTITUDE, math.nan), (math.nan, 1000.0)):
             client.mav.command_long_send(1, 1, 511, 0, p1, p2, 0, 0, 0, 0, 0)
             time.sleep(0.02)
