@@ -20,7 +20,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import Delaunay
+from scipy.spatial import Delaunay, cKDTree
 
 from companion.tracking.entropy import _virtual_particles
 
@@ -48,7 +48,7 @@ def triangulate(positions: np.ndarray, radius: float) -> Triangulation:
     """Triangulation of particles (N, 2) plus the virtual points of the tracking estimator
     (``companion.tracking.entropy``: ring points at ``radius`` not nearer than it to a particle)."""
     p = np.asarray(positions, float).reshape(-1, 2)
-    v = _virtual_particles(p, radius)
+    v = virtual_points(p, radius)
     pts = np.vstack([p, v])
     n = len(p)
     if len(pts) < 3:
@@ -62,6 +62,36 @@ def triangulate(positions: np.ndarray, radius: float) -> Triangulation:
     )
     keep = area > 0.0
     return Triangulation(pts, s[keep], area[keep], n)
+
+
+def virtual_points(x: np.ndarray, r: float, directions: int = 8) -> np.ndarray:
+    """``companion.tracking.entropy._virtual_particles`` (the reference; same points, same order)
+    for 2-D particles, with most rejections done on a grid: the ring candidates ``x_i + r (cos,
+    sin)`` are kept when no particle is nearer than ``r (1 - 1e-9)``, and a candidate in a grid
+    cell (side below that distance over sqrt 2) holding a particle has one nearer, so only the
+    candidates in empty cells go to the KD-tree (few, for a dense cloud)."""
+    x = np.asarray(x, float)
+    if x.ndim != 2 or x.shape[1] != 2 or len(x) == 0 or not r > 0.0:
+        return _virtual_particles(x, r, directions)
+    ang = 2.0 * np.pi * np.arange(directions) / directions
+    ring = r * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    cand = (x[:, None, :] + ring[None, :, :]).reshape(-1, 2)
+    bound = r * (1.0 - 1e-9)
+    side = 0.99 * bound / math.sqrt(2.0)  # any two points of one cell are nearer than bound
+    lo = x.min(axis=0) - 2.0 * r
+    if float(np.prod(x.max(axis=0) - lo + 2.0 * r)) > 2.0 * len(x) * side * side:
+        return _virtual_particles(x, r, directions)  # mostly empty cells: the grid saves nothing
+    cells = np.floor((x - lo) / side).astype(np.int64)
+    ccell = np.floor((cand - lo) / side).astype(np.int64)
+    width = int(max(cells[:, 1].max(), ccell[:, 1].max())) + 2
+    occupied = np.unique(cells[:, 0] * width + cells[:, 1])
+    key = ccell[:, 0] * width + ccell[:, 1]
+    pos = np.minimum(np.searchsorted(occupied, key), len(occupied) - 1)
+    maybe = np.flatnonzero(occupied[pos] != key)  # candidates in an empty cell
+    if len(maybe) > 0.5 * len(cand):  # a spread cloud: the grid saves nothing
+        return _virtual_particles(x, r, directions)
+    dist, _ = cKDTree(x).query(cand[maybe], k=1, distance_upper_bound=bound)
+    return cand[maybe[~(dist < bound)]]
 
 
 def _g(x: np.ndarray) -> np.ndarray:

@@ -20,7 +20,12 @@ Two modes compute the same estimator:
   one array operation. Columns that are provably identical (candidates sharing a control prefix,
   samples that saw nothing from the same parent) are computed once. ``mixture="float32"``
   (default) takes the dense mixture's kernel and product in float32 (``_dense_mixture32``: the
-  step entropies agree with ``mixture="exact"``, the float64 reference, to ~1e-7 nats).
+  step entropies agree with ``mixture="exact"``, the float64 reference, to ~1e-7 nats); on large
+  clouds its blocks of (points, components) that are all beyond the clip are skipped, and with
+  ``binned=True`` (default) a large compact cloud's mixture is the grid sum of
+  ``planning.grid_mixture`` when its cost model says so (absolute error <= 1.1e-5 of the column
+  weight; plan entropies within 1e-6 nats of the exact path in the tests). BLAS runs on
+  ``blas_threads`` threads (1) during the evaluation when threadpoolctl is installed.
 
 ``tie_break="distance"``: when candidates cannot be told apart from the best (the mean of their
 paired cost difference over the same sampled sequences is within its 3-sigma bound), choose among
@@ -52,6 +57,7 @@ from scipy.sparse import coo_matrix
 from scipy.spatial import cKDTree
 
 from camera.geometry import Pose
+from companion.planning.grid_mixture import grid_cost, grid_mixture
 from companion.planning.pl_entropy import entropy_columns, triangulate
 from companion.planning.platform import CoordinatedTurn, PlatformState, Rollout
 from companion.planning.terminal import predicted_track, time_to_view
@@ -64,6 +70,12 @@ try:  # optional compiled kernel exponents (the ``fast`` extra); the numpy versi
     import numba
 except ImportError:  # pragma: no cover
     numba = None
+
+try:  # optional (the ``fast`` extra): BLAS threads limited inside the fast evaluation
+    from threadpoolctl import ThreadpoolController
+except ImportError:  # pragma: no cover
+    ThreadpoolController = None
+_THREADPOOLS: list = []  # the controller, made on first use (after numpy's BLAS is loaded)
 
 MODES = ("fast", "faithful")
 TIE_BREAKS = ("none", "distance", "intercept")
@@ -79,6 +91,12 @@ SMALL_PRODUCT = 1 << 26  # float32 products with fewer multiply-adds are compile
 F32_EXP_CLIP = -43.0  # float32 kernel terms below exp(-43) of their row's largest are 0 ...
 F32_WEIGHT_FLOOR = -43.0  # ... and weights below exp(-43) of their column's largest: products stay
 #   above exp(-86) > 1.2e-38, the smallest normal float32 (subnormals make the product ~100x slower)
+NEAREST_BY_TREE = 256  # components from which each row's nearest is found by KD-tree (one pass)
+PRUNE_BLOCK = 256  # points / components per block of the pruned float32 product
+PRUNE_MIN_PAIRS = 1 << 20  # pruned product from this many (point, component) pairs
+BINNED_PAIR_COST = 70.0  # _binned_is_cheaper's cost model (multiply-add equivalents)
+BINNED_MAC_COST = 6.0
+BINNED_MIN_PAIRS = 1 << 22  # (point, component) pairs from which the binned sum may be chosen
 SPARSE_PAIR_SHARE = 0.1  # sparse mixture when fewer than this share of pairs are in reach
 
 
@@ -98,6 +116,12 @@ class RhcConfig:
     tie_break: str = "none"
     terminal_horizon_s: float = 40.0  # how far the "intercept" tie-break's base policy looks
     mixture: str = "float32"
+    # BLAS threads during the fast evaluation (threadpoolctl, the ``fast`` extra; None: leave the
+    # library's own): threaded calls leave spinning workers that halve a loaded 2-core machine
+    blas_threads: int | None = 1
+    # with mixture="float32": the binned (grid) mixture of ``planning.grid_mixture`` for compact
+    # clouds, where its cost model says it is cheaper than the dense sum (approximate: see there)
+    binned: bool = True
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -112,6 +136,8 @@ class RhcConfig:
             raise ValueError(f"tie_break must be one of {TIE_BREAKS}, got {self.tie_break!r}")
         if self.mixture not in MIXTURES:
             raise ValueError(f"mixture must be one of {MIXTURES}, got {self.mixture!r}")
+        if self.blas_threads is not None and self.blas_threads < 1:
+            raise ValueError(f"blas_threads must be >= 1 or None, got {self.blas_threads!r}")
 
 
 def candidate_controls(u_max: float, n_u: int, n_c: int, horizon_steps: int) -> np.ndarray:
@@ -367,6 +393,23 @@ class RecedingHorizonPlanner:
         rng: np.random.Generator,
         n_samples: int,
     ) -> Evaluation:
+        threads = self.config.blas_threads
+        if threads is None or ThreadpoolController is None:
+            return self._fast_steps(x0, lw0, controls, rollout, rng, n_samples)
+        if not _THREADPOOLS:
+            _THREADPOOLS.append(ThreadpoolController())
+        with _THREADPOOLS[0].limit(limits=threads, user_api="blas"):
+            return self._fast_steps(x0, lw0, controls, rollout, rng, n_samples)
+
+    def _fast_steps(
+        self,
+        x0: np.ndarray,
+        lw0: np.ndarray,
+        controls: np.ndarray,
+        rollout: Rollout,
+        rng: np.random.Generator,
+        n_samples: int,
+    ) -> Evaluation:
         dt = self.config.dt_s
         motion = _ComponentsMemo.wrap(self.motion)  # each step's components serve twice
         c, t = controls.shape
@@ -466,6 +509,8 @@ class RecedingHorizonPlanner:
             if len(empty):
                 mix[empty] = self._dense_kernel(x[empty], means, var) @ wcomp
         elif self.config.mixture == "float32":
+            if self.config.binned and _binned_is_cheaper(x, means, var, wcomp.shape[1]):
+                return _binned_log_mixture(x, means, var, wcomp) + shift[None, :]
             return _dense_mixture32(x, means, var, wcomp) + shift[None, :]
         else:
             mix = np.empty((len(x), wcomp.shape[1]))
@@ -530,7 +575,9 @@ class _ComponentsMemo:
         return type(self._motion).sample(self, positions, dt, rng)
 
 
-def _dense_mixture32(x: np.ndarray, means: np.ndarray, var: float, wcomp: np.ndarray) -> np.ndarray:
+def _dense_mixture32(
+    x: np.ndarray, means: np.ndarray, var: float, wcomp: np.ndarray, prune: bool = True
+) -> np.ndarray:
     """``log(K @ wcomp) - log(2 pi var)`` for the Gaussian kernel ``K_ij = exp(-|x_i - m_j|^2 / 2
     var)`` in float32: exp and the matrix product (about 10x and 2x faster than in float64).
 
@@ -551,18 +598,29 @@ def _dense_mixture32(x: np.ndarray, means: np.ndarray, var: float, wcomp: np.nda
     w32 = np.where(wcomp >= math.exp(F32_WEIGHT_FLOOR), wcomp, 0.0).astype(np.float32)
     out32 = np.empty((n, wcomp.shape[1]), np.float32)
     rows = max(1, DENSE32_BLOCK // max(k, 1))
-    arg = np.empty((min(rows, n), k), np.float32)
     row_max = np.empty(n)
     small = numba is not None and float(n) * k * wcomp.shape[1] <= SMALL_PRODUCT
-    for r0 in range(0, n, rows):
-        r1 = min(n, r0 + rows)
-        a = arg[: r1 - r0]
-        _kernel_exponents32(x[r0:r1], means, scale, F32_EXP_CLIP, a, row_max[r0:r1])
-        np.exp(a, out=a)
-        if small:
-            _matmul_skip_zeros(a, w32, out32[r0:r1])
-        else:
-            np.matmul(a, w32, out=out32[r0:r1])
+    d_min = None
+    if numba is not None and k >= NEAREST_BY_TREE:  # the nearest components by KD-tree: one pass
+        d_min = cKDTree(means).query(x, k=1)[0] ** 2
+    if d_min is not None and prune and float(n) * k >= PRUNE_MIN_PAIRS:
+        _pruned_products32(x, means, scale, d_min, w32, out32)
+        row_max[:] = -scale * d_min
+    else:
+        arg = np.empty((min(rows, n), k), np.float32)
+        for r0 in range(0, n, rows):
+            r1 = min(n, r0 + rows)
+            a = arg[: r1 - r0]
+            if d_min is None:
+                _kernel_exponents32(x[r0:r1], means, scale, F32_EXP_CLIP, a, row_max[r0:r1])
+            else:
+                _kernel_exponents32_given_min(x[r0:r1], means, scale, F32_EXP_CLIP, d_min[r0:r1], a)
+                row_max[r0:r1] = -scale * d_min[r0:r1]
+            np.exp(a, out=a)
+            if small:
+                _matmul_skip_zeros(a, w32, out32[r0:r1])
+            else:
+                np.matmul(a, w32, out=out32[r0:r1])
     out = out32.astype(np.float64)
     dead = np.flatnonzero(~np.any(out > 0.0, axis=0))
     with np.errstate(divide="ignore"):
@@ -573,6 +631,85 @@ def _dense_mixture32(x: np.ndarray, means: np.ndarray, var: float, wcomp: np.nda
             exact = RecedingHorizonPlanner._dense_kernel(x, means, var) @ wcomp[:, dead]
             out[:, dead] = np.log(exact)
     return out - math.log(2.0 * math.pi * var)
+
+
+def _spatial_blocks(p: np.ndarray, size: int) -> list[np.ndarray]:
+    """Indices of ``p (M, 2)`` split at the median of the longer side until blocks have at most
+    ``size`` points (compact blocks for the pruned product)."""
+    out, todo = [], [np.arange(len(p))]
+    while todo:
+        idx = todo.pop()
+        if len(idx) <= size:
+            out.append(idx)
+            continue
+        q = p[idx]
+        ax = int(np.argmax(q.max(axis=0) - q.min(axis=0)))
+        half = len(idx) // 2
+        part = np.argpartition(q[:, ax], half)
+        todo += [idx[part[:half]], idx[part[half:]]]
+    return out
+
+
+def _pruned_products32(
+    x: np.ndarray,
+    means: np.ndarray,
+    scale: float,
+    d_min: np.ndarray,
+    w32: np.ndarray,
+    out32: np.ndarray,
+) -> None:
+    """``out32 = exp(A) @ w32`` for the clipped float32 exponents ``A`` of
+    ``_kernel_exponents32_given_min``, skipping the pairs of (point block, component block) whose
+    every entry is clipped (exactly 0): with spatially compact blocks, the smallest box-to-box
+    squared distance ``D2`` and the block's largest row minimum ``M``, every exponent is at most
+    ``(M - D2) scale``; below ``F32_EXP_CLIP`` the block is skipped. Same values as the unpruned
+    loop up to the float32 summation order."""
+    comp_blocks = _spatial_blocks(means, PRUNE_BLOCK)
+    c_lo = np.array([means[b].min(axis=0) for b in comp_blocks])
+    c_hi = np.array([means[b].max(axis=0) for b in comp_blocks])
+    order = np.concatenate(comp_blocks)
+    m_sorted = np.ascontiguousarray(means[order])
+    w_sorted = np.ascontiguousarray(w32[order])
+    starts = np.cumsum([0] + [len(b) for b in comp_blocks])
+    small = float(len(x)) * len(means) * w32.shape[1] <= SMALL_PRODUCT  # as the unpruned loop
+    for rows in _spatial_blocks(x, PRUNE_BLOCK):
+        xr = x[rows]
+        lo, hi = xr.min(axis=0), xr.max(axis=0)
+        gap = np.maximum(0.0, np.maximum(c_lo - hi[None, :], lo[None, :] - c_hi))
+        keep = (float(d_min[rows].max()) - np.sum(gap * gap, axis=1)) * scale >= F32_EXP_CLIP
+        idx = np.concatenate([np.arange(starts[b], starts[b + 1]) for b in np.flatnonzero(keep)])
+        a = np.empty((len(rows), len(idx)), np.float32)
+        _kernel_exponents32_given_min(xr, m_sorted[idx], scale, F32_EXP_CLIP, d_min[rows], a)
+        np.exp(a, out=a)
+        wk = w_sorted[idx]
+        res = np.empty((len(rows), w32.shape[1]), np.float32)
+        if small:
+            _matmul_skip_zeros(a, wk, res)
+        else:
+            np.matmul(a, wk, out=res)
+        out32[rows] = res
+
+
+def _binned_is_cheaper(x: np.ndarray, means: np.ndarray, var: float, n_cols: int) -> bool:
+    """Only for large clouds (``BINNED_MIN_PAIRS``): the binned sum's error is absolute, at most
+    ``grid_mixture.error_bound()`` (1.1e-5) of the column's weight, so far-tail values (which
+    carry no entropy) lose the relative accuracy the dense float32 sum keeps. Cost model: a dense
+    float32 pair costs about as much as ``BINNED_PAIR_COST`` multiply-adds
+    (exponent and exp) plus one per column; a grid multiply-add ``BINNED_MAC_COST`` of them
+    (scattered access, float64). Measured on the planner benchmark's clouds."""
+    dense = float(len(x)) * len(means) * (BINNED_PAIR_COST + n_cols)
+    if float(len(x)) * len(means) < BINNED_MIN_PAIRS:
+        return False
+    return BINNED_MAC_COST * grid_cost(x, means, var, n_cols) < dense
+
+
+def _binned_log_mixture(
+    x: np.ndarray, means: np.ndarray, var: float, wcomp: np.ndarray
+) -> np.ndarray:
+    """``log(grid_mixture) - log(2 pi var)``: the binned counterpart of ``_dense_mixture32``."""
+    q = grid_mixture(x, means, var, wcomp)
+    with np.errstate(divide="ignore"):
+        return np.log(q) - math.log(2.0 * math.pi * var)
 
 
 def _kernel_exponents32_numpy(
@@ -616,6 +753,27 @@ if numba is not None:
             row_max[i] = -scale * d_min
             for j in range(k):
                 a = (d_min - ((x0 - m0[j]) ** 2 + (x1 - m1[j]) ** 2)) * scale
+                out[i, j] = a if a >= clip else -np.inf
+
+    @numba.njit(cache=False, error_model="numpy")
+    def _kernel_exponents32_given_min(
+        x: np.ndarray,
+        means: np.ndarray,
+        scale: float,
+        clip: float,
+        d_min: np.ndarray,
+        out: np.ndarray,
+    ) -> None:
+        """``_kernel_exponents32`` with each row's smallest squared distance ``d_min`` given (from
+        a KD-tree): one pass over the pairs instead of two. Rounding can put a pair a hair nearer
+        than ``d_min``: its exponent is clamped at 0."""
+        k = means.shape[0]
+        m0 = means[:, 0].copy()
+        m1 = means[:, 1].copy()
+        for i in range(x.shape[0]):
+            x0, x1, dm = x[i, 0], x[i, 1], d_min[i]
+            for j in range(k):
+                a = min((dm - ((x0 - m0[j]) ** 2 + (x1 - m1[j]) ** 2)) * scale, 0.0)
                 out[i, j] = a if a >= clip else -np.inf
 
     @numba.njit(cache=False, error_model="numpy")
