@@ -52,6 +52,10 @@ def test_bundled_scenarios_load():
         ({"home": {"lat_deg": 95.0, "lon_deg": 0.0, "alt_m": 0.0}}, "key 'home.lat_deg'"),
         ({"world": {"roads": [{"points_m": [[0, 0]]}]}}, "world.roads[0].points_m"),
         ({"camera": {"hfov_deg": 500.0}}, "camera.hfov_deg"),
+        (
+            {"tracker": {"detection_full_range_m": 300.0, "detection_zero_range_m": 200.0}},
+            "key 'tracker.detection_zero_range_m': must be > detection_full_range_m",
+        ),
     ],
 )
 def test_bad_companion_values_name_the_key(raw, fragment):

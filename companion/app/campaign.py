@@ -91,7 +91,7 @@ CONTROLLER_FIELDS = (
     Field("dt_s", float, None, lo=0.0, lo_open=True),
     Field("n_samples", int, 20, lo=2),
     Field("mode", str, "fast", choices=MODES),
-    Field("tie_break", str, "distance", choices=TIE_BREAKS),
+    Field("tie_break", str, "intercept", choices=TIE_BREAKS),
     Field("adaptive", bool, False),
     Field("max_samples", int, 100, lo=2),
     Field("sample_batch", int, 10, lo=1),

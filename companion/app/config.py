@@ -58,6 +58,22 @@ TRACKER_FIELDS = (
         doc="per-frame probability of a clutter detection",
     ),
     Field(
+        "detection_full_range_m",
+        float,
+        0.0,
+        lo=0.0,
+        hi=1e5,
+        doc="slant range up to which P_detect is 1 - p_miss (0: no range limit, eq. 18)",
+    ),
+    Field(
+        "detection_zero_range_m",
+        float,
+        0.0,
+        lo=0.0,
+        hi=1e5,
+        doc="slant range where P_detect has fallen linearly to 0 (> detection_full_range_m)",
+    ),
+    Field(
         "attitude_sigma_deg",
         float,
         1.0,
@@ -78,10 +94,11 @@ PLANNER_FIELDS = (
     Field(
         "tie_break",
         str,
-        "distance",
-        choices=("none", "distance"),
-        doc="among candidates tied within their 3-sigma bounds, take the one ending nearest the "
-        "predicted target mean (none: the paper's plain argmin)",
+        "intercept",
+        choices=("none", "distance", "intercept"),
+        doc="among candidates tied within their 3-sigma bounds, take the one from whose end a "
+        "base policy sees the predicted target soonest (intercept), or the one ending nearest "
+        "it (distance); none: the paper's plain argmin",
     ),
     Field("u_max_rad_s", float, 0.2, lo=0.01, hi=1.0, doc="turn-rate limit"),
     Field("gain_per_s", float, 0.5, lo=0.0, lo_open=True, hi=10.0, doc="proportional gain"),
@@ -141,6 +158,12 @@ class CompanionConfig:
     link: dict
 
     @property
+    def detection_range_m(self) -> tuple[float, float] | None:
+        """(full, zero) slant ranges of the detection probability, or None (eq. 18)."""
+        r = (self.tracker["detection_full_range_m"], self.tracker["detection_zero_range_m"])
+        return None if r[1] <= 0.0 else r
+
+    @property
     def bearing_sigma_rad(self) -> float:
         return math.radians(self.tracker["bearing_sigma_deg"])
 
@@ -170,6 +193,12 @@ def companion_config(raw: dict, path: Path | None = None) -> CompanionConfig:
         raise ConfigError(
             f"key 'tracker.estimator': must be one of 'default', "
             f"{', '.join(repr(k) for k in ESTIMATORS)}, got {tracker['estimator']!r}"
+        )
+    r_full, r_zero = tracker["detection_full_range_m"], tracker["detection_zero_range_m"]
+    if (r_full > 0.0 or r_zero > 0.0) and not r_zero > r_full:
+        raise ConfigError(
+            f"key 'tracker.detection_zero_range_m': must be > detection_full_range_m "
+            f"({r_full:g}), got {r_zero:g}"
         )
     planner = read_table(raw.get("planner"), PLANNER_FIELDS, "planner")
     link = read_table(raw.get("companion"), COMPANION_FIELDS, "companion")

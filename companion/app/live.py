@@ -64,6 +64,7 @@ def build_sensor(cfg: CompanionConfig) -> CameraSensor:
         math.radians(t["bearing_sigma_deg"]),
         t["false_alarm_prob"],
         math.radians(t["attitude_sigma_deg"]),
+        cfg.detection_range_m,
     )
 
 

@@ -5,11 +5,16 @@ A target inside the footprint ``F(y)`` of the camera at pose ``y`` is missed wit
 ``camera.geometry`` convention) with isotropic Gaussian noise ``sigma``; outside it is never seen.
 Observations are ``None`` (looked, saw nothing) or an array (2,) of bearing angles in radians.
 
-Extensions (both off by default, giving eq. (18) exactly):
+Extensions (all off by default, giving eq. (18) exactly):
 - ``false_alarm_prob``: per looked-at frame, when the target is not detected, a clutter detection
   appears with this probability, uniform over the image's bearing rectangle;
 - ``attitude_sigma_rad``: attitude uncertainty, which adds to the bearing noise in quadrature
-  (a small rotation error moves the bearing of a ground point by about the same angle).
+  (a small rotation error moves the bearing of a ground point by about the same angle);
+- ``detection_range_m = (r_full, r_zero)``: a resolution-dependent probability of detection (the
+  model the paper points to for monocular vision): ``(1 - P_miss)`` up to the slant range
+  ``r_full``, falling linearly to 0 at ``r_zero``. A classifier that resolves the target less
+  well far away then misses it there without the filter reading the miss as strong evidence
+  that the target is absent.
 
 ``CameraSensor`` holds the parameters; ``CameraSensor.at(pose)`` gives the sensor at one pose,
 which follows the tracking ``SensorModel`` interface (``log_likelihood(z, positions)`` and
@@ -31,11 +36,12 @@ N_UNIFORMS = 5  # per sampled observation: particle, miss, false alarm, 2 clutte
 
 @dataclass(frozen=True)
 class Prediction:
-    """What the camera at one pose would see of each particle: ``inside`` F(y) (N,) and the
-    noise-free bearing (N, 2)."""
+    """What the camera at one pose would see of each particle: ``inside`` F(y) (N,), the
+    noise-free bearing (N, 2) and the probability of missing it when inside."""
 
     inside: np.ndarray
     bearing: np.ndarray
+    p_miss: np.ndarray | float = 0.1  # per particle (N,) with a detection range, else P_miss
 
 
 class CameraSensor:
@@ -48,6 +54,7 @@ class CameraSensor:
         sigma_rad: float = math.radians(2.5),
         false_alarm_prob: float = 0.0,
         attitude_sigma_rad: float = 0.0,
+        detection_range_m: tuple[float, float] | None = None,
     ) -> None:
         if not 0.0 <= p_miss < 1.0:
             raise ValueError(f"p_miss must be in [0, 1), got {p_miss}")
@@ -55,6 +62,14 @@ class CameraSensor:
             raise ValueError(f"sigma_rad must be > 0, got {sigma_rad}")
         if not 0.0 <= false_alarm_prob < 1.0:
             raise ValueError(f"false_alarm_prob must be in [0, 1), got {false_alarm_prob}")
+        if detection_range_m is not None:
+            r_full, r_zero = (float(v) for v in detection_range_m)
+            if not 0.0 <= r_full < r_zero:
+                raise ValueError(
+                    f"detection_range_m must be 0 <= full < zero range, got {detection_range_m}"
+                )
+            detection_range_m = (r_full, r_zero)
+        self.detection_range_m = detection_range_m
         self.camera = camera
         self.p_miss = float(p_miss)
         self.false_alarm_prob = float(false_alarm_prob)
@@ -86,7 +101,18 @@ class PosedCameraSensor:
         cam = self.sensor.camera
         inside = cam.in_footprint(self.pose, p)
         bearing, _ = cam.predicted_bearing(self.pose, p)
-        return Prediction(inside, bearing)
+        return Prediction(inside, bearing, self.miss_probability(p))
+
+    def miss_probability(self, positions: np.ndarray) -> np.ndarray | float:
+        """P(miss | inside the footprint): P_miss, or (N,) by slant range with a detection range."""
+        s = self.sensor
+        if s.detection_range_m is None:
+            return s.p_miss
+        r_full, r_zero = s.detection_range_m
+        c = self.pose.position_ned
+        d2 = (positions[:, 0] - c[0]) ** 2 + (positions[:, 1] - c[1]) ** 2 + c[2] ** 2
+        ramp = np.clip((r_zero - np.sqrt(d2)) / (r_zero - r_full), 0.0, 1.0)
+        return 1.0 - (1.0 - s.p_miss) * ramp
 
     def log_likelihood_many(self, pred: Prediction, zs: np.ndarray) -> np.ndarray:
         """log p(z | x) (B, N) for B observations ``zs`` (B, 2) (a NaN row = empty observation)
@@ -94,19 +120,21 @@ class PosedCameraSensor:
         s = self.sensor
         zs = np.asarray(zs, float).reshape(-1, 2)
         empty = np.isnan(zs[:, 0])
-        pm, pfa = s.p_miss, s.false_alarm_prob
+        pfa = s.false_alarm_prob
         out = np.empty((len(zs), len(pred.inside)))
         with np.errstate(divide="ignore"):
-            log_empty_in = math.log(pm * (1.0 - pfa)) if pm > 0.0 else -np.inf
+            log_pm = np.log(pred.p_miss)  # scalar, or (N,) with a detection range
+            log_hit = np.log1p(-np.asarray(pred.p_miss, float))
+            log_empty_in = log_pm + math.log1p(-pfa)
             out[empty] = np.where(pred.inside, log_empty_in, math.log1p(-pfa))[None, :]
             if np.any(~empty):
                 d = zs[~empty, None, :] - pred.bearing[None, :, :]
                 r2 = np.einsum("bnk,bnk->bn", d, d)
                 log_gauss = -0.5 * r2 / s.sigma**2 - math.log(2.0 * math.pi * s.sigma**2)
-                log_det = math.log1p(-pm) + log_gauss
+                log_det = log_hit + log_gauss
                 if pfa > 0.0:
                     log_fa = math.log(pfa) + s.clutter_log_density
-                    log_in = np.logaddexp(log_det, (math.log(pm) if pm > 0 else -np.inf) + log_fa)
+                    log_in = np.logaddexp(log_det, log_pm + log_fa)
                     out[~empty] = np.where(pred.inside[None, :], log_in, log_fa)
                 else:
                     out[~empty] = np.where(pred.inside[None, :], log_det, -np.inf)
@@ -134,7 +162,8 @@ class PosedCameraSensor:
         cdf = np.cumsum(w, axis=1)
         target = u[:, 0] * cdf[:, -1]
         idx = np.minimum((cdf < target[:, None]).sum(axis=1), w.shape[1] - 1)
-        detected = pred.inside[idx] & (u[:, 1] >= s.p_miss)
+        pm = np.broadcast_to(pred.p_miss, pred.inside.shape)
+        detected = pred.inside[idx] & (u[:, 1] >= pm[idx])
         z = np.full((len(w), 2), np.nan)
         z[detected] = pred.bearing[idx[detected]] + s.sigma * np.asarray(normals)[detected]
         clutter = ~detected & (u[:, 2] < s.false_alarm_prob)

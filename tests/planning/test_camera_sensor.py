@@ -106,3 +106,32 @@ def test_footprint_lies_on_outside_of_turn(u):
     # and the predicted path curves toward the centre
     r = model.rollout(state, np.full((1, 5), u), 1.0)
     assert np.sign(np.array([r.north[0, -1], r.east[0, -1]]) @ right) == np.sign(u)
+
+
+def test_detection_range_lowers_detection_with_slant_range_in_sampler_and_likelihood():
+    """(1 - P_miss) up to r_full, linear to 0 at r_zero: the sampler's empty frequency and the
+    likelihood of the empty observation agree at each range, and a detection is impossible past
+    r_zero even inside the footprint."""
+    wide = CameraModel(640, 480, hfov_rad=math.radians(140.0))
+    sensor = CameraSensor(wide, p_miss=0.1, detection_range_m=(170.0, 320.0)).at(LEVEL)
+    rng = np.random.default_rng(3)
+    for east, want_detect in ((0.0, 0.9), (150.0, None), (300.0, 0.0)):
+        pt = np.array([[0.0, east]])
+        slant = math.hypot(150.0, east)
+        expect = 0.9 * float(np.clip((320.0 - slant) / 150.0, 0.0, 1.0))
+        if want_detect is not None:
+            assert expect == pytest.approx(want_detect)
+        assert sensor.predict(pt).inside[0]
+        ll_empty = sensor.log_likelihood(None, pt)[0]
+        assert math.exp(ll_empty) == pytest.approx(1.0 - expect)
+        n = 3000
+        detections = sum(sensor.sample(pt, np.ones(1), rng) is not None for _ in range(n))
+        assert _binom_ok(detections, n, expect)
+    far = np.array([[0.0, 300.0]])
+    z = sensor.predict(far).bearing[0]
+    assert sensor.log_likelihood(z, far)[0] == -math.inf
+
+
+def test_detection_range_is_validated():
+    with pytest.raises(ValueError, match="detection_range_m"):
+        CameraSensor(CAM, detection_range_m=(300.0, 200.0))
