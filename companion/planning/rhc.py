@@ -50,6 +50,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Any
 
 import numpy as np
@@ -621,10 +622,10 @@ def _dense_mixture32(
                 _matmul_skip_zeros(a, w32, out32[r0:r1])
             else:
                 np.matmul(a, w32, out=out32[r0:r1])
-    out = out32.astype(np.float64)
-    dead = np.flatnonzero(~np.any(out > 0.0, axis=0))
+    dead = np.flatnonzero(~np.any(out32 > 0.0, axis=0))
     with np.errstate(divide="ignore"):
-        np.log(out, out=out)
+        np.log(out32, out=out32)  # in float32 (vectorised): adds ~1e-7 to the float32 value's error
+    out = out32.astype(np.float64)
     out += row_max[:, None]
     if len(dead):  # pragma: no cover - needs every point beyond 9 sigma of the column's mass
         with np.errstate(divide="ignore"):
@@ -672,21 +673,41 @@ def _pruned_products32(
     w_sorted = np.ascontiguousarray(w32[order])
     starts = np.cumsum([0] + [len(b) for b in comp_blocks])
     small = float(len(x)) * len(means) * w32.shape[1] <= SMALL_PRODUCT  # as the unpruned loop
+    if not small:  # per component block: only the weight columns with a nonzero entry there
+        active = [np.flatnonzero(np.any(w_sorted[a:b] != 0.0, axis=0)) for a, b in pairwise(starts)]
+        w_active = [
+            np.ascontiguousarray(w_sorted[a:b][:, act])
+            for (a, b), act in zip(pairwise(starts), active, strict=True)
+        ]
     for rows in _spatial_blocks(x, PRUNE_BLOCK):
         xr = x[rows]
         lo, hi = xr.min(axis=0), xr.max(axis=0)
         gap = np.maximum(0.0, np.maximum(c_lo - hi[None, :], lo[None, :] - c_hi))
         keep = (float(d_min[rows].max()) - np.sum(gap * gap, axis=1)) * scale >= F32_EXP_CLIP
-        idx = np.concatenate([np.arange(starts[b], starts[b + 1]) for b in np.flatnonzero(keep)])
-        a = np.empty((len(rows), len(idx)), np.float32)
-        _kernel_exponents32_given_min(xr, m_sorted[idx], scale, F32_EXP_CLIP, d_min[rows], a)
-        np.exp(a, out=a)
-        wk = w_sorted[idx]
-        res = np.empty((len(rows), w32.shape[1]), np.float32)
         if small:
-            _matmul_skip_zeros(a, wk, res)
-        else:
-            np.matmul(a, wk, out=res)
+            idx = np.concatenate(
+                [np.arange(starts[b], starts[b + 1]) for b in np.flatnonzero(keep)]
+            )
+            a = np.empty((len(rows), len(idx)), np.float32)
+            _kernel_exponents32_given_min(xr, m_sorted[idx], scale, F32_EXP_CLIP, d_min[rows], a)
+            np.exp(a, out=a)
+            res = np.empty((len(rows), w32.shape[1]), np.float32)
+            _matmul_skip_zeros(a, w_sorted[idx], res)
+            out32[rows] = res
+            continue
+        res = np.zeros((len(rows), w32.shape[1]), np.float32)
+        for b in np.flatnonzero(keep):
+            act = active[b]
+            if len(act) == 0:
+                continue
+            m_b = m_sorted[starts[b] : starts[b + 1]]
+            a = np.empty((len(rows), len(m_b)), np.float32)
+            _kernel_exponents32_given_min(xr, m_b, scale, F32_EXP_CLIP, d_min[rows], a)
+            np.exp(a, out=a)
+            if len(act) == w32.shape[1]:
+                res += a @ w_active[b]
+            else:
+                res[:, act] += a @ w_active[b]
         out32[rows] = res
 
 
