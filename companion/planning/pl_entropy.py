@@ -69,7 +69,8 @@ def virtual_points(x: np.ndarray, r: float, directions: int = 8) -> np.ndarray:
     for 2-D particles, with most rejections done on a grid: the ring candidates ``x_i + r (cos,
     sin)`` are kept when no particle is nearer than ``r (1 - 1e-9)``, and a candidate in a grid
     cell (side below that distance over sqrt 2) holding a particle has one nearer, so only the
-    candidates in empty cells go to the KD-tree (few, for a dense cloud)."""
+    candidates in empty cells go to the KD-tree (few, for a dense cloud; all of them for a spread
+    one), whose search stops at that distance."""
     x = np.asarray(x, float)
     if x.ndim != 2 or x.shape[1] != 2 or len(x) == 0 or not r > 0.0:
         return _virtual_particles(x, r, directions)
@@ -79,18 +80,19 @@ def virtual_points(x: np.ndarray, r: float, directions: int = 8) -> np.ndarray:
     bound = r * (1.0 - 1e-9)
     side = 0.99 * bound / math.sqrt(2.0)  # any two points of one cell are nearer than bound
     lo = x.min(axis=0) - 2.0 * r
+    tree = cKDTree(x)
     if float(np.prod(x.max(axis=0) - lo + 2.0 * r)) > 2.0 * len(x) * side * side:
-        return _virtual_particles(x, r, directions)  # mostly empty cells: the grid saves nothing
-    cells = np.floor((x - lo) / side).astype(np.int64)
-    ccell = np.floor((cand - lo) / side).astype(np.int64)
-    width = int(max(cells[:, 1].max(), ccell[:, 1].max())) + 2
-    occupied = np.unique(cells[:, 0] * width + cells[:, 1])
-    key = ccell[:, 0] * width + ccell[:, 1]
-    pos = np.minimum(np.searchsorted(occupied, key), len(occupied) - 1)
-    maybe = np.flatnonzero(occupied[pos] != key)  # candidates in an empty cell
-    if len(maybe) > 0.5 * len(cand):  # a spread cloud: the grid saves nothing
-        return _virtual_particles(x, r, directions)
-    dist, _ = cKDTree(x).query(cand[maybe], k=1, distance_upper_bound=bound)
+        maybe = np.arange(len(cand))  # mostly empty cells: the grid would save nothing
+    else:
+        cells = np.floor((x - lo) / side).astype(np.int64)
+        ccell = np.floor((cand - lo) / side).astype(np.int64)
+        width = int(max(cells[:, 1].max(), ccell[:, 1].max())) + 2
+        occupied = np.unique(cells[:, 0] * width + cells[:, 1])
+        key = ccell[:, 0] * width + ccell[:, 1]
+        pos = np.minimum(np.searchsorted(occupied, key), len(occupied) - 1)
+        maybe = np.flatnonzero(occupied[pos] != key)  # candidates in an empty cell
+    # the search stops at the bound: a nearer particle is found, a farther one is not needed
+    dist, _ = tree.query(cand[maybe], k=1, distance_upper_bound=bound)
     return cand[maybe[~(dist < bound)]]
 
 
