@@ -12,6 +12,7 @@ Usage: ``benchmarks/planner.py --json out/bench/planner.json [--repeats 15] [--l
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import math
 import os
@@ -91,6 +92,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"faithful {name} 500: {out['faithful'][name]['500']}", file=sys.stderr)
     out["load_average_end"] = list(os.getloadavg())
     out["cpu_count"] = os.cpu_count()
+    out["config"] = {k: getattr(fast.config, k) for k in ("mixture", "binned", "blas_threads")}
+    out["optional"] = {
+        m: importlib.util.find_spec(m) is not None for m in ("numba", "threadpoolctl")
+    }
     text = json.dumps(out, indent=2)
     print(text)
     if args.json is not None:
