@@ -96,12 +96,19 @@ def virtual_points(x: np.ndarray, r: float, directions: int = 8) -> np.ndarray:
     return cand[maybe[~(dist < bound)]]
 
 
-def _g(x: np.ndarray) -> np.ndarray:
-    """G(x) = x^3 log x / 6 - 5 x^3 / 36, G(0) = 0."""
+def _g(x: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """G(x) = x^3 log x / 6 - 5 x^3 / 36, G(0) = 0 (in place passes over ``out``, which may be
+    given: the same operations and roundings as ``x^3 * (log x / 6 - 5 / 36)``)."""
+    x = np.asarray(x, float)
+    lx = np.zeros(x.shape)
     with np.errstate(divide="ignore", invalid="ignore"):
-        lx = np.where(x > 0.0, np.log(np.where(x > 0.0, x, 1.0)), 0.0)
-    x3 = x * x * x
-    return x3 * (lx / 6.0 - 5.0 / 36.0)
+        np.log(x, out=lx, where=x > 0.0)
+    lx /= 6.0
+    lx -= 5.0 / 36.0
+    x3 = np.multiply(x, x, out=out)
+    x3 *= x
+    x3 *= lx
+    return x3
 
 
 def _dd1(x: np.ndarray, y: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
@@ -226,8 +233,9 @@ def entropy_columns(
     with np.errstate(invalid="ignore"):
         vals[: tri.n_real] = np.exp(lv - np.where(ok, mx, 0.0)[None, :])
     s = tri.simplices
-    gv = np.zeros_like(vals)
-    gv[: tri.n_real] = _g(vals[: tri.n_real])  # G(0) = 0 at the virtual points
+    gv = np.empty_like(vals)
+    gv[tri.n_real :] = 0.0  # G(0) = 0 at the virtual points
+    _g(vals[: tri.n_real], out=gv[: tri.n_real])
     if backend == "auto":
         backend = "compiled" if numba is not None else "numpy"
     if backend == "compiled":

@@ -473,7 +473,7 @@ class RecedingHorizonPlanner:
             h = entropy_columns(tri, np.hstack(new_logf))
             ent[:, :, k] = h[new_uid[gid]]
             cols = np.hstack(new_cols)
-            cols = cols - _log_sum_exp_cols(cols)[None, :]
+            cols = cols - _col_max(cols)[None, :]  # scale: every use of a column is invariant
             uid = new_uid
             parent_gid = gid
             x_prev = x
@@ -829,10 +829,14 @@ def _pairs_within_reach(x: np.ndarray, means: np.ndarray, reach: float) -> float
     return float(near[ix[:, 0] + 1, ix[:, 1] + 1].sum())
 
 
-def _log_sum_exp_cols(a: np.ndarray) -> np.ndarray:
+def _col_max(a: np.ndarray) -> np.ndarray:
+    """Each column's largest entry (0 for a column without a finite one). The fast loop scales its
+    weight columns by it instead of normalising them (log-sum-exp): the columns are used
+    only through scale-invariant steps (the sensor draws from ``w / sum w``, the mixture shifts
+    by the column's largest, the entropy is that of ``f / Z``), and a largest entry of 1 keeps
+    exp from overflowing."""
     m = np.max(a, axis=0)
-    m = np.where(np.isfinite(m), m, 0.0)
-    return m + np.log(np.sum(np.exp(a - m[None, :]), axis=0))
+    return np.where(np.isfinite(m), m, 0.0)
 
 
 def _separated(costs: np.ndarray) -> bool:
