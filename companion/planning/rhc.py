@@ -823,8 +823,10 @@ def _pairs_within_reach(x: np.ndarray, means: np.ndarray, reach: float) -> float
         return 0.0
     grid = np.zeros(tuple(shape))
     np.add.at(grid, (im[:, 0] + 1, im[:, 1] + 1), 1.0)
+    pad = np.pad(grid, 1)  # 3 x 3 neighbourhood sums by shifted slices (the border cells are 0)
+    h, w = grid.shape
     near = sum(
-        np.roll(np.roll(grid, di, axis=0), dj, axis=1) for di in (-1, 0, 1) for dj in (-1, 0, 1)
+        pad[1 + di : 1 + di + h, 1 + dj : 1 + dj + w] for di in (-1, 0, 1) for dj in (-1, 0, 1)
     )
     return float(near[ix[:, 0] + 1, ix[:, 1] + 1].sum())
 

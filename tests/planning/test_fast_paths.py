@@ -177,3 +177,28 @@ def test_blas_thread_limit_gives_the_same_plan():
     assert np.allclose(evs[0].step_entropy, evs[1].step_entropy, atol=1e-9, rtol=0.0)
     with pytest.raises(ValueError, match="blas_threads"):
         RhcConfig(blas_threads=0)
+
+
+def _pairs_within_reach_roll(x, means, reach):
+    """The earlier np.roll form of ``rhc._pairs_within_reach`` (reference)."""
+    lo = np.minimum(x.min(axis=0), means.min(axis=0))
+    ix = np.floor((x - lo) / reach).astype(np.int64)
+    im = np.floor((means - lo) / reach).astype(np.int64)
+    shape = np.maximum(ix.max(axis=0), im.max(axis=0)) + 3
+    if float(np.prod(shape)) > 4.0 * (len(x) + len(means)):
+        return 0.0
+    grid = np.zeros(tuple(shape))
+    np.add.at(grid, (im[:, 0] + 1, im[:, 1] + 1), 1.0)
+    near = sum(
+        np.roll(np.roll(grid, di, axis=0), dj, axis=1) for di in (-1, 0, 1) for dj in (-1, 0, 1)
+    )
+    return float(near[ix[:, 0] + 1, ix[:, 1] + 1].sum())
+
+
+@pytest.mark.parametrize("size", [[300.0, 200.0], [30.0, 20.0], [6.0, 3.0]])
+def test_pair_count_equals_roll_reference(size):
+    rng = np.random.default_rng(28)
+    x = rng.uniform(0.0, 1.0, (500, 2)) * np.array(size)
+    m = x + rng.normal(0.0, 2.0, x.shape)
+    for reach in (5.0, 13.4):
+        assert rhc._pairs_within_reach(x, m, reach) == _pairs_within_reach_roll(x, m, reach)
