@@ -328,6 +328,8 @@ if numba is not None:
             ar = area[t]
             for j in range(b):
                 fa, fb, fc = vals[i0, j], vals[i1, j], vals[i2, j]
+                if fa == 0.0 and fb == 0.0 and fc == 0.0:
+                    continue  # adds 0 to both sums (underflowed or virtual vertices)
                 z[j] += ar * (fa + fb + fc)
                 it[j] += ar * _xlogx_scalar(fa, fb, fc, gv[i0, j], gv[i1, j], gv[i2, j])
         return z / 3.0, it
