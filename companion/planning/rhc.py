@@ -511,8 +511,11 @@ class RecedingHorizonPlanner:
                 mix[empty] = self._dense_kernel(x[empty], means, var) @ wcomp
         elif self.config.mixture == "float32":
             if self.config.binned and _binned_is_cheaper(x, means, var, wcomp.shape[1]):
-                return _binned_log_mixture(x, means, var, wcomp) + shift[None, :]
-            return _dense_mixture32(x, means, var, wcomp) + shift[None, :]
+                out = _binned_log_mixture(x, means, var, wcomp)
+            else:
+                out = _dense_mixture32(x, means, var, wcomp)
+            out += shift[None, :]
+            return out
         else:
             mix = np.empty((len(x), wcomp.shape[1]))
             rows = max(1, DENSE_BLOCK // max(len(means), 1))
@@ -631,7 +634,8 @@ def _dense_mixture32(
         with np.errstate(divide="ignore"):
             exact = RecedingHorizonPlanner._dense_kernel(x, means, var) @ wcomp[:, dead]
             out[:, dead] = np.log(exact)
-    return out - math.log(2.0 * math.pi * var)
+    out -= math.log(2.0 * math.pi * var)
+    return out
 
 
 def _spatial_blocks(p: np.ndarray, size: int) -> list[np.ndarray]:
