@@ -64,7 +64,7 @@ class AutopilotLink:
         home: Home | None = None,
         telemetry_hz: float = 50.0,
         signing_key: bytes | None = None,
-        silence_timeout_s: float = 0.6,  # a loaded host stalls a sim ~0.5 s; still stops < 1 s
+        silence_timeout_s: float = 0.4,
         heartbeat_timeout_s: float = 2.5,
         tlog_path: str | Path | None = None,
         clock=time.monotonic,

@@ -8,6 +8,7 @@ position at the frame's own time) says it is in view. The --record outputs agree
 from __future__ import annotations
 
 import json
+import re
 import socket
 import time
 from pathlib import Path
@@ -31,12 +32,16 @@ MARGIN_PX = 40  # the classifier drops blobs touching the border; keep the truth
 
 
 def _scenario_with_static_target(tmp_path: Path) -> Path:
-    """The demo scenario with a parked target under the initial loiter's camera track."""
+    """The demo scenario with a nadir 40 deg camera and a parked target under the initial
+    loiter's camera track."""
     text = (SCENARIOS_DIR / "demo.toml").read_text()
     old = 'start_ne_m = [0.0, 100.0]\nmotion = "road"'
     assert old in text
+    text = text.replace(old, 'start_ne_m = [-180.0, -20.0]\nmotion = "static"')
+    text, n = re.subn(r"\[camera\]\n(?:.*\n)*?rate_hz", "[camera]\nhfov_deg = 40.0\nrate_hz", text)
+    assert n == 1
     path = tmp_path / "frames.toml"
-    path.write_text(text.replace(old, 'start_ne_m = [-180.0, -20.0]\nmotion = "static"'))
+    path.write_text(text)
     return path
 
 
