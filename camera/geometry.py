@@ -459,6 +459,34 @@ class CameraModel:
         de = p[:, 1] - pose.position_ned[1]
         return dn * dn + de * de <= self.footprint_max_range_m**2
 
+    def in_footprint_level(
+        self,
+        north: np.ndarray,
+        east: np.ndarray,
+        yaw: np.ndarray,
+        roll: np.ndarray,
+        altitude_m: float,
+        points: np.ndarray,
+    ) -> np.ndarray:
+        """(C,) bool: ground point ``points[c]`` (C, 2) inside the footprint of pose ``c`` (zero
+        pitch, arrays (C,)), for many poses at once (a planner's rollouts). The undistorted
+        pinhole is used: exact where ``in_footprint`` takes its fast path."""
+        dn = points[:, 0] - north
+        de = points[:, 1] - east
+        dd = np.full_like(dn, float(altitude_m))  # the ground is altitude_m below (NED down +)
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        cr, sr = np.cos(roll), np.sin(roll)
+        fwd = cy * dn + sy * de  # world -> heading frame
+        rgt = -sy * dn + cy * de
+        by = cr * rgt + sr * dd  # heading frame -> body (roll about x)
+        bz = -sr * rgt + cr * dd
+        r = self.R_cam_body
+        x = r[0, 0] * fwd + r[0, 1] * by + r[0, 2] * bz
+        y = r[1, 0] * fwd + r[1, 1] * by + r[1, 2] * bz
+        z = r[2, 0] * fwd + r[2, 1] * by + r[2, 2] * bz
+        near = dn * dn + de * de <= self.footprint_max_range_m**2
+        return self._inside_linear(x, y, z) & near
+
     def in_footprint(self, pose: Pose, points: np.ndarray) -> np.ndarray:
         """(N,) bool: ground points (N, 2) inside the footprint (in image, within range)."""
         p = np.asarray(points, float).reshape(-1, 2)

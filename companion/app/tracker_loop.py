@@ -113,18 +113,14 @@ class FrameTracker:
         self.counters["reseeds"] += 1
         self._unexplained.clear()
 
-    def viewing_range(self, pose: Pose) -> float | None:
-        """The classifier's blob area limits scale with the distance along the optical axis (the
-        slant range for a tilted camera, so distant targets are not rejected as too small)."""
-        return self.camera.viewing_range(pose)
-
     def process(self, time_s: float, image: np.ndarray, pose: Pose) -> FrameResult | None:
         """One frame at its own time with the pose at that time; None if out of order."""
         t0 = time.perf_counter()
         if self.time_s is not None and time_s <= self.time_s:
             self.counters["out_of_order"] += 1
             return None
-        dets = self.classifier.detect(image, self.camera, self.viewing_range(pose))
+        # area limits scale with the slant range along the optical axis (tilted cameras)
+        dets = self.classifier.detect(image, self.camera, self.camera.viewing_range(pose))
         if self.time_s is not None:
             self.pf.predict(time_s - self.time_s)
         self.time_s = time_s

@@ -9,9 +9,8 @@ and not the aircraft goes over it) is flown on eq. (17) until the predicted targ
 the camera footprint. The number of steps it takes ranks candidates that the horizon's entropy
 cannot tell apart. It never overrides a significant entropy difference.
 
-Pure numpy: every candidate is rolled out at once; the footprint test is the camera model's
-linear pinhole inequalities on arrays of poses (no distortion, as ``CameraModel.in_footprint``'s
-fast path; a distorted camera uses its undistorted pinhole here, which only ranks candidates).
+Pure numpy: every candidate is rolled out at once, its footprint tested with
+``CameraModel.in_footprint_level`` on arrays of poses.
 """
 
 from __future__ import annotations
@@ -63,34 +62,6 @@ def footprint_centre_offset(camera: CameraModel, altitude_m: float) -> np.ndarra
     return g if r <= limit else g * (limit / r)
 
 
-def in_footprint_many(
-    camera: CameraModel,
-    north: np.ndarray,
-    east: np.ndarray,
-    yaw: np.ndarray,
-    roll: np.ndarray,
-    altitude_m: float,
-    target_ne: np.ndarray,
-) -> np.ndarray:
-    """(C,) bool: ``target_ne`` (C, 2) inside the footprint of the level-pitch poses (C,)."""
-    dn = target_ne[:, 0] - north
-    de = target_ne[:, 1] - east
-    dd = np.full_like(dn, float(altitude_m))  # the ground is altitude_m below (NED down +)
-    cy, sy = np.cos(yaw), np.sin(yaw)
-    cr, sr = np.cos(roll), np.sin(roll)
-    fwd = cy * dn + sy * de  # world -> heading frame
-    rgt = -sy * dn + cy * de
-    bx = fwd  # heading frame -> body (roll about x)
-    by = cr * rgt + sr * dd
-    bz = -sr * rgt + cr * dd
-    r = camera.R_cam_body
-    x = r[0, 0] * bx + r[0, 1] * by + r[0, 2] * bz
-    y = r[1, 0] * bx + r[1, 1] * by + r[1, 2] * bz
-    z = r[2, 0] * bx + r[2, 1] * by + r[2, 2] * bz
-    near = dn * dn + de * de <= camera.footprint_max_range_m**2
-    return camera._inside_linear(x, y, z) & near
-
-
 def time_to_view(
     camera: CameraModel,
     north: np.ndarray,
@@ -132,8 +103,8 @@ def time_to_view(
         u = np.where(j * h > delay, np.clip(gain_per_s * err, -u_max, u_max), 0.0)
         n, e, y = arc_step(n, e, y, u, speed_mps, h)
         roll = np.arctan(speed_mps * u / G_MPS2)
-        seen = live & in_footprint_many(
-            camera, n, e, y, roll, altitude_m, np.broadcast_to(tgt, (len(n), 2))
+        seen = live & camera.in_footprint_level(
+            n, e, y, roll, altitude_m, np.broadcast_to(tgt, (len(n), 2))
         )
         out[seen] = j * h
         live &= ~seen

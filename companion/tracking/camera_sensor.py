@@ -41,7 +41,7 @@ class Prediction:
 
     inside: np.ndarray
     bearing: np.ndarray
-    p_miss: np.ndarray | float = 0.1  # per particle (N,) with a detection range, else P_miss
+    p_miss: np.ndarray | float  # per particle (N,) with a detection range, else P_miss
 
 
 class CameraSensor:

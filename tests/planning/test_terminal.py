@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from camera.geometry import CameraModel, Pose
-from companion.planning.terminal import footprint_centre_offset, in_footprint_many, time_to_view
+from companion.planning.terminal import footprint_centre_offset, time_to_view
 
 NADIR = CameraModel(640, 480, hfov_rad=math.radians(24.0))
 RIGHT = CameraModel(
@@ -21,7 +21,7 @@ def test_vectorised_footprint_matches_the_camera_model(camera):
     n, e = rng.uniform(-50, 50, c), rng.uniform(-50, 50, c)
     yaw, roll = rng.uniform(-math.pi, math.pi, c), rng.uniform(-0.5, 0.5, c)
     tgt = rng.uniform(-300, 300, (c, 2))
-    fast = in_footprint_many(camera, n, e, yaw, roll, 150.0, tgt)
+    fast = camera.in_footprint_level(n, e, yaw, roll, 150.0, tgt)
     ref = np.array(
         [
             camera.in_footprint(Pose(np.array([n[i], e[i], -150.0]), roll[i], 0.0, yaw[i]), tgt[i])[
