@@ -8,6 +8,11 @@ Non-zero ``mount_roll/pitch/yaw`` rotate the camera like a gimbal in body axes (
 mount roll tilts the view like a positive aircraft roll (toward the left wing), a positive mount
 pitch tilts the optical axis toward the nose.
 
+``stabilise`` models a levelling mount (a roll or roll-pitch stabilising gimbal): "roll" removes
+the aircraft's roll from the camera attitude, "level" its roll and pitch, so the footprint no
+longer swings to the outside of a turn; "none" (the paper's fixed camera) keeps the full attitude.
+The mount angles then apply to the levelled frame (heading-aligned, down).
+
 Pixels: OpenCV convention, pixel (u, v) has its centre at integer coordinates, so the image covers
 u in [-0.5, W - 0.5], v in [-0.5, H - 0.5]; the default principal point is ((W-1)/2, (H-1)/2) and
 the default focal length gives exactly ``hfov`` across the full image width.
@@ -37,6 +42,8 @@ import numpy as np
 
 from camera.config import ConfigError, Field, read_table
 
+STABILISE = ("none", "roll", "level")
+
 CAMERA_FIELDS: tuple[Field, ...] = (
     Field("width_px", int, 640, lo=16, hi=8192, doc="image width"),
     Field("height_px", int, 480, lo=16, hi=8192, doc="image height"),
@@ -61,6 +68,14 @@ CAMERA_FIELDS: tuple[Field, ...] = (
     Field("mount_roll_deg", float, 0.0, lo=-180.0, hi=180.0, doc="mount roll about body x"),
     Field("mount_pitch_deg", float, 0.0, lo=-90.0, hi=90.0, doc="mount pitch (+ toward nose)"),
     Field("mount_yaw_deg", float, 0.0, lo=-180.0, hi=180.0, doc="mount yaw about body z"),
+    Field(
+        "stabilise",
+        str,
+        "none",
+        choices=STABILISE,
+        doc="levelling mount: none (fixed to the airframe, the paper's), roll or level "
+        "(roll and pitch removed from the camera attitude)",
+    ),
     Field("rate_hz", float, 10.0, lo=0.0, hi=240.0, lo_open=True, doc="frame rate"),
     Field(
         "footprint_max_range_m",
@@ -195,7 +210,11 @@ class CameraModel:
         mount_rpy_rad: tuple[float, float, float] = (0.0, 0.0, 0.0),
         rate_hz: float = 10.0,
         footprint_max_range_m: float = 2000.0,
+        stabilise: str = "none",
     ) -> None:
+        if stabilise not in STABILISE:
+            raise ValueError(f"stabilise: expected one of {STABILISE}, got {stabilise!r}")
+        self.stabilise = stabilise
         self.width = int(width)
         self.height = int(height)
         if K is None:
@@ -271,6 +290,7 @@ class CameraModel:
             ),
             rate_hz=cfg["rate_hz"],
             footprint_max_range_m=cfg["footprint_max_range_m"],
+            stabilise=cfg["stabilise"],
         )
 
     @property
@@ -333,7 +353,15 @@ class CameraModel:
     # ---- pose ---------------------------------------------------------------------------------
     def world_to_camera(self, pose: Pose) -> tuple[np.ndarray, np.ndarray]:
         """(R (3, 3), C (3,)) with x_cam = R @ (x_world - C)."""
-        return self.R_cam_body @ pose.body_to_ned().T, pose.position_ned
+        return self.R_cam_body @ self.mount_base(pose).T, pose.position_ned
+
+    def mount_base(self, pose: Pose) -> np.ndarray:
+        """Rotation (3, 3) of the frame the mount sits in -> NED: the body, or for a
+        stabilising mount the body with its roll (and for "level" its pitch) taken out."""
+        if self.stabilise == "none":
+            return pose.body_to_ned()
+        pitch = 0.0 if self.stabilise == "level" else pose.pitch
+        return euler_zyx(0.0, pitch, pose.yaw)
 
     def _camera_points(self, pose: Pose, points: np.ndarray) -> np.ndarray:
         R, C = self.world_to_camera(pose)
@@ -470,7 +498,10 @@ class CameraModel:
     ) -> np.ndarray:
         """(C,) bool: ground point ``points[c]`` (C, 2) inside the footprint of pose ``c`` (zero
         pitch, arrays (C,)), for many poses at once (a planner's rollouts). The undistorted
-        pinhole is used: exact where ``in_footprint`` takes its fast path."""
+        pinhole is used: exact where ``in_footprint`` takes its fast path. A stabilising mount
+        ignores ``roll``."""
+        if self.stabilise != "none":
+            roll = np.zeros_like(np.asarray(roll, float))
         dn = points[:, 0] - north
         de = points[:, 1] - east
         dd = np.full_like(dn, float(altitude_m))  # the ground is altitude_m below (NED down +)

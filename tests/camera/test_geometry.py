@@ -285,3 +285,43 @@ def test_viewing_range_is_the_slant_range_along_the_optical_axis():
     assert tilted.viewing_range(pose) == pytest.approx(150.0 / math.cos(math.radians(50.0)))
     level = CameraModel(640, 480, mount_rpy_rad=(0.0, math.radians(90.0), 0.0))  # at the horizon
     assert level.viewing_range(pose) is None
+
+
+@pytest.mark.parametrize("roll_deg", [-30.0, 22.0])
+def test_levelling_mount_keeps_the_footprint_under_a_banked_aircraft(roll_deg: float) -> None:
+    fixed, level_cam = CameraModel(), CameraModel(stabilise="level")
+    roll_only = CameraModel(stabilise="roll")
+    banked = level(h=150.0, roll=math.radians(roll_deg), pitch=0.08, yaw=0.4)
+    flat = level(h=150.0, yaw=0.4)
+    np.testing.assert_allclose(level_cam.footprint(banked).polygon, fixed.footprint(flat).polygon)
+    # a roll-only mount keeps the pitch: the footprint is the fixed camera's at zero roll
+    pitched = level(h=150.0, pitch=0.08, yaw=0.4)
+    np.testing.assert_allclose(
+        roll_only.footprint(banked).polygon, fixed.footprint(pitched).polygon, atol=1e-9
+    )
+    # the fixed camera's footprint does move (the test above would pass for any camera otherwise)
+    moved = fixed.footprint(banked).polygon.mean(axis=0) - fixed.footprint(flat).polygon.mean(0)
+    assert np.linalg.norm(moved) > 0.5 * 150.0 * math.tan(math.radians(abs(roll_deg)))
+
+
+def test_levelling_mount_many_pose_footprint_agrees_with_single_pose() -> None:
+    cam = CameraModel(hfov_rad=math.radians(60.0), stabilise="level")
+    rng = np.random.default_rng(4)
+    n = 400
+    north, east = rng.uniform(-50, 50, n), rng.uniform(-50, 50, n)
+    yaw, roll = rng.uniform(-np.pi, np.pi, n), rng.uniform(-0.6, 0.6, n)
+    pts = np.column_stack([north, east]) + rng.uniform(-90, 90, (n, 2))
+    many = cam.in_footprint_level(north, east, yaw, roll, 120.0, pts)
+    one = [
+        cam.in_footprint(Pose([north[i], east[i], -120.0], roll[i], 0.0, yaw[i]), pts[i][None])[0]
+        for i in range(n)
+    ]
+    np.testing.assert_array_equal(many, one)
+    assert 0.2 < many.mean() < 0.8  # both outcomes exercised
+
+
+def test_stabilise_from_config_and_its_errors() -> None:
+    assert CameraModel.from_config({"stabilise": "level"}).stabilise == "level"
+    assert CameraModel.from_config(None).stabilise == "none"
+    with pytest.raises(ConfigError, match=r"camera\.stabilise"):
+        CameraModel.from_config({"stabilise": "gyro"})

@@ -201,3 +201,14 @@ def test_inset_convex_moves_edges_inward_for_either_orientation() -> None:
             np.linalg.norm(inner - poly.mean(axis=0), axis=1)
             < np.linalg.norm(poly - poly.mean(axis=0), axis=1)
         )
+
+
+def test_levelling_mount_renders_the_level_view_of_a_banked_aircraft() -> None:
+    cam = CameraModel(hfov_rad=math.radians(50.0), stabilise="level")
+    r = quiet_renderer(cam)
+    target = np.array([20.0, 25.0])
+    banked = r.render(Pose([0.0, 0.0, -120.0], 0.4, 0.05, 0.3), target, 0.3)
+    flat = r.render(Pose([0.0, 0.0, -120.0], 0.0, 0.0, 0.3), target, 0.3)
+    np.testing.assert_array_equal(banked, flat)
+    fixed = quiet_renderer().render(Pose([0.0, 0.0, -120.0], 0.4, 0.05, 0.3), target, 0.3)
+    assert not np.array_equal(fixed, quiet_renderer().render(Pose([0.0, 0.0, -120.0]), target))
