@@ -46,6 +46,14 @@ def test_bundled_scenarios_load():
         ({"tracker": {"motoin": "road"}}, "unknown key 'tracker.motoin'"),
         ({"prior": {"size_m": [300.0, -1.0]}}, "key 'prior.size_m'"),
         ({"prior": {"centre_ne_m": [1.0]}}, "key 'prior.centre_ne_m'"),
+        ({"prior": {"on_roads": True}}, "key 'prior.on_roads': the scenario has no"),
+        (
+            {
+                "prior": {"on_roads": True, "centre_ne_m": [5000.0, 0.0]},
+                "world": {"roads": [{"points_m": [[0, 0], [0, 400]]}]},
+            },
+            "key 'prior.on_roads': the prior box meets no road",
+        ),
         ({"planner": {"controller": "pid"}}, "key 'planner.controller'"),
         ({"planner": {"n_samples": 1}}, "key 'planner.n_samples'"),
         ({"companion": {"telemetry_hz": 5.0}}, "key 'companion.telemetry_hz'"),

@@ -25,6 +25,7 @@ from camera.roads import RoadNetwork, roads_from_config
 PRIOR_FIELDS = (
     Field("centre_ne_m", list, [0.0, 0.0], doc="centre of the uniform prior [north_m, east_m]"),
     Field("size_m", list, [300.0, 200.0], doc="extent of the uniform prior [north_m, east_m]"),
+    Field("on_roads", bool, False, doc="only the box's points near a road (a road vehicle)"),
 )
 TRACKER_FIELDS = (
     Field("particles", int, 1000, lo=10, hi=200000, doc="particle count"),
@@ -153,6 +154,7 @@ class CompanionConfig:
     classifier: ColourClassifier
     prior_centre_ne: np.ndarray
     prior_size_ne: np.ndarray
+    prior_on_roads: bool
     tracker: dict
     planner: dict
     link: dict
@@ -202,6 +204,17 @@ def companion_config(raw: dict, path: Path | None = None) -> CompanionConfig:
         )
     planner = read_table(raw.get("planner"), PLANNER_FIELDS, "planner")
     link = read_table(raw.get("companion"), COMPANION_FIELDS, "companion")
+    centre = _pair(prior["centre_ne_m"], "prior.centre_ne_m")
+    size = _pair(prior["size_m"], "prior.size_m", positive=True)
+    if prior["on_roads"]:
+        from companion.tracking.prior import uniform_prior
+
+        if len(roads) == 0:
+            raise ConfigError("key 'prior.on_roads': the scenario has no [[world.roads]]")
+        try:
+            uniform_prior(np.random.default_rng(0), centre, 0.5 * size, 1, roads)
+        except ValueError as exc:
+            raise ConfigError(f"key 'prior.on_roads': {exc}") from None
     return CompanionConfig(
         path,
         raw,
@@ -209,8 +222,9 @@ def companion_config(raw: dict, path: Path | None = None) -> CompanionConfig:
         camera,
         roads,
         classifier,
-        _pair(prior["centre_ne_m"], "prior.centre_ne_m"),
-        _pair(prior["size_m"], "prior.size_m", positive=True),
+        centre,
+        size,
+        bool(prior["on_roads"]),
         tracker,
         planner,
         link,

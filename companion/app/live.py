@@ -38,6 +38,7 @@ from companion.tracking.camera_sensor import CameraSensor
 from companion.tracking.entropy import DEFAULT_ESTIMATOR
 from companion.tracking.filter import ParticleFilter
 from companion.tracking.motion import RandomWalk, RoadMotion
+from companion.tracking.prior import uniform_prior
 from companion.video.sources import FrameSource, VideoFrame, open_source
 
 log = logging.getLogger(__name__)
@@ -69,10 +70,10 @@ def build_sensor(cfg: CompanionConfig) -> CameraSensor:
 
 
 def build_filter(cfg: CompanionConfig, motion, rng: np.random.Generator) -> ParticleFilter:
-    """Uniform prior over the ``[prior]`` rectangle."""
-    half = 0.5 * cfg.prior_size_ne
+    """Uniform prior over the ``[prior]`` rectangle (with ``on_roads``, its road corridor)."""
+    roads = cfg.roads if cfg.prior_on_roads else None
     n = cfg.tracker["particles"]
-    prior = rng.uniform(cfg.prior_centre_ne - half, cfg.prior_centre_ne + half, (n, 2))
+    prior = uniform_prior(rng, cfg.prior_centre_ne, 0.5 * cfg.prior_size_ne, n, roads)
     return ParticleFilter.from_prior(motion, rng, prior)
 
 

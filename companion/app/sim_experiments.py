@@ -34,6 +34,7 @@ from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
 from companion.tracking.camera_sensor import CameraSensor
 from companion.tracking.filter import ParticleFilter
 from companion.tracking.motion import RandomWalk, RoadMotion
+from companion.tracking.prior import uniform_prior
 
 GUIDED = 15
 U_MAX = 0.2  # Table 2
@@ -354,20 +355,11 @@ def sample_prior(
     n: int,
     roads: Any = None,
 ) -> np.ndarray:
-    """``n`` points uniform in the box ``centre +/- half``; with ``roads`` only those within the
-    network's capture distance of a road (rejection sampling)."""
-    if roads is None or len(roads) == 0:
-        return rng.uniform(centre - half, centre + half, (n, 2))
-    out: list[np.ndarray] = []
-    got = 0
-    for _ in range(1000):
-        p = rng.uniform(centre - half, centre + half, (4 * n, 2))
-        p = p[roads.nearest(p)[0] <= roads.capture_m]
-        out.append(p)
-        got += len(p)
-        if got >= n:
-            return np.vstack(out)[:n]
-    raise UserError("the prior box does not meet the road network")
+    """``tracking.prior.uniform_prior`` with its error as a user error."""
+    try:
+        return uniform_prior(rng, centre, half, n, roads)
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
 
 
 def _proportional_sequence(
