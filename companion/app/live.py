@@ -1,10 +1,10 @@
 """`companion run`: the live application against the bundled sim or a real autopilot.
 
-Threads: the MAVLink link (receive + service), the video reader, the planner worker, and this
-main loop, which takes every frame through the shared ``FrameTracker`` with the pose at the
-frame's own time, schedules a plan every control period on the autopilot's clock, streams the
-roll setpoint when engaged, publishes the estimate and logs every step (flushed as it goes).
-Frames never wait for a plan: the planner works on a snapshot of the particle set.
+Threads: the MAVLink link (receive + service), the video reader and this main loop, which takes
+every frame through the shared ``FrameTracker`` with the pose at the frame's own time, schedules
+a plan every control period on the autopilot's clock, streams the roll setpoint when engaged,
+publishes the estimate and logs every step (flushed as it goes). Frames never wait for a plan:
+the planner runs in a child process (``PlannerWorker``) on a snapshot of the particle set.
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ from __future__ import annotations
 import argparse
 import logging
 import math
+import multiprocessing
+import os
 import queue
 import signal
 import threading
@@ -100,15 +102,16 @@ class PlanResult:
     path_ne: list
 
 
-class PlannerWorker:
-    """Runs the controller off the frame path; newest request wins, older ones are skipped."""
+class PlanController:
+    """The control law of ``[planner]`` (RHC or proportional) with its own generator: what the
+    planner process runs for each request."""
 
     def __init__(self, cfg: CompanionConfig, motion, sensor: CameraSensor, rng) -> None:
         p = cfg.planner
-        self.dt = p["dt_s"]
         self.platform = CoordinatedTurn(p["u_max_rad_s"])
         self.kind = p["controller"]
         self.rng = rng
+        self.planner = None
         if self.kind == "rhc":
             rhc = RhcConfig(
                 n_u=p["n_u"],
@@ -121,58 +124,103 @@ class PlannerWorker:
             )
             self.planner = RecedingHorizonPlanner(self.platform, motion, sensor, rhc)
         self.prop = ProportionalController(p["gain_per_s"], p["u_max_rad_s"])
-        self._in: queue.Queue[PlanRequest | None] = queue.Queue(maxsize=1)
-        self.results: queue.Queue[PlanResult] = queue.Queue()
-        self.failures = 0
-        self._thread = threading.Thread(target=self._run, name="planner", daemon=True)
-        self._thread.start()
 
-    def submit(self, req: PlanRequest) -> bool:
-        try:
-            self._in.put_nowait(req)
-            return True
-        except queue.Full:
-            return False  # still planning the previous period: skip this one
-
-    def _run(self) -> None:
-        while True:
-            req = self._in.get()
-            if req is None:
-                return
-            t0 = time.perf_counter()
-            try:
-                res = self._plan(req)
-            except Exception as exc:  # a planner fault must not stop tracking
-                self.failures += 1
-                log.warning("planner failed: %s", exc)
-                continue
-            self.results.put(
-                PlanResult(
-                    req.time_s,
-                    res[0],
-                    req.state.speed_mps,
-                    (time.perf_counter() - t0) * 1e3,
-                    res[1],
-                    res[2],
-                )
-            )
-
-    def _plan(self, req: PlanRequest) -> tuple[np.ndarray, dict, list]:
-        if self.kind == "rhc":
+    def __call__(self, req: PlanRequest) -> PlanResult:
+        t0 = time.perf_counter()
+        if self.planner is not None:
             plan = self.planner.plan(req.state, req.positions, req.log_weights, self.rng)
             path = np.stack(
                 [plan.rollout.north[plan.best], plan.rollout.east[plan.best]], axis=1
             ).tolist()
-            return np.asarray(plan.sequence, float), plan.summary(), path
-        u = self.prop.control_from_particles(req.state, req.positions, req.log_weights)
-        return np.array([u]), {"sequence": [u]}, []
+            seq, summary = np.asarray(plan.sequence, float), plan.summary()
+        else:
+            u = self.prop.control_from_particles(req.state, req.positions, req.log_weights)
+            seq, summary, path = np.array([u]), {"sequence": [u]}, []
+        ms = (time.perf_counter() - t0) * 1e3
+        return PlanResult(req.time_s, seq, req.state.speed_mps, ms, summary, path)
+
+
+def _serve_plans(controller: PlanController, requests: Any, results: Any, parent: int) -> None:
+    """The planner process: answer requests until told to stop (None) or the parent is gone.
+    Signals meant for the companion (Ctrl-C to the terminal's group, SIGUSR1) are ignored here."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGUSR1, signal.SIG_IGN)
+    while os.getppid() == parent:
+        try:
+            req = requests.get(timeout=0.5)
+        except queue.Empty:
+            continue
+        if req is None:
+            return
+        try:
+            results.put(controller(req))
+        except Exception as exc:  # a planner fault must not stop tracking
+            results.put(f"{type(exc).__name__}: {exc}")
+
+
+class PlannerWorker:
+    """Runs the controller in its own process, so that frames never wait for a plan (a thread
+    would share the interpreter lock with the frame path: a plan doubled the frame latency).
+    A request made while the previous one is still being planned is skipped."""
+
+    def __init__(self, cfg: CompanionConfig, motion, sensor: CameraSensor, rng) -> None:
+        ctx = multiprocessing.get_context("spawn")  # no fork of a process with live threads
+        self._in = ctx.Queue(maxsize=1)
+        self._out = ctx.Queue()
+        self._pending = 0  # requests submitted and not yet answered
+        self.failures = 0
+        controller = PlanController(cfg, motion, sensor, rng)
+        self._proc = ctx.Process(
+            target=_serve_plans,
+            args=(controller, self._in, self._out, os.getpid()),
+            name="infotrack-planner",
+            daemon=True,
+        )
+        self._proc.start()
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid
+
+    def submit(self, req: PlanRequest) -> bool:
+        """Queue a request; False (skipped) while the previous one is still being planned."""
+        if self._pending >= 1:
+            return False
+        try:
+            self._in.put_nowait(req)
+        except queue.Full:
+            return False
+        self._pending += 1
+        return True
+
+    def poll(self) -> list[PlanResult]:
+        """The plans finished since the last call (failures are counted and logged)."""
+        out: list[PlanResult] = []
+        while True:
+            try:
+                item = self._out.get_nowait()
+            except queue.Empty:
+                return out
+            self._pending = max(0, self._pending - 1)
+            if isinstance(item, str):
+                self.failures += 1
+                log.warning("planner failed: %s", item)
+            else:
+                out.append(item)
 
     def close(self) -> None:
+        """Stop the planner process (bounded wait, then terminate)."""
         try:
-            self._in.put_nowait(None)
-        except queue.Full:
+            self._in.put(None, timeout=1.0)
+        except (queue.Full, OSError, ValueError):
             pass
-        self._thread.join(timeout=5.0)
+        self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+        for q in (self._in, self._out):
+            q.cancel_join_thread()
+            q.close()
 
 
 def percentile(values: list[float], q: float) -> float | None:
@@ -323,11 +371,7 @@ class LiveRun:
             self.counters["plans_skipped_busy"] += 1
 
     def _collect_plans(self) -> None:
-        while True:
-            try:
-                res = self.planner.results.get_nowait()
-            except queue.Empty:
-                return
+        for res in self.planner.poll():
             self.plan = res
             self.plan_ms.append(res.plan_ms)
             rec = {

@@ -1,0 +1,96 @@
+"""The planner process of `companion run`: same plans as in process, skips while busy, counts a
+failure and keeps serving, stops by its own PID."""
+
+import math
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from companion.app.config import load_companion_config
+from companion.app.live import (
+    PlanController,
+    PlannerWorker,
+    PlanRequest,
+    build_motion,
+    build_sensor,
+)
+from companion.planning.platform import PlatformState
+
+ROOT = Path(__file__).resolve().parents[1]
+CFG = load_companion_config(ROOT / "configs" / "scenarios" / "demo.toml")
+STATE = PlatformState(-50.0, 100.0, 0.3, 16.0, 150.0)
+
+
+def _request(t: float, state: PlatformState = STATE) -> PlanRequest:
+    rng = np.random.default_rng(5)
+    pos = rng.normal([0.0, 150.0], 20.0, (300, 2))
+    return PlanRequest(t, state, pos, np.zeros(300))
+
+
+def _wait(worker: PlannerWorker, n: int, timeout_s: float = 120.0) -> list:
+    got: list = []
+    deadline = time.monotonic() + timeout_s
+    while len(got) + worker.failures < n:
+        assert time.monotonic() < deadline, "the planner process never answered"
+        got.extend(worker.poll())
+        time.sleep(0.01)
+    return got
+
+
+def _gone(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    # a zombie still answers kill(0); it has exited when /proc says so
+    stat = Path(f"/proc/{pid}/stat")
+    return not stat.exists() or stat.read_text().split()[2] == "Z"
+
+
+def test_planner_process_plans_as_in_process_and_stops_by_pid():
+    motion, sensor = build_motion(CFG), build_sensor(CFG)
+    reference = PlanController(CFG, motion, sensor, np.random.default_rng(9))
+    expected = [reference(_request(1.0)), reference(_request(2.0))]
+    worker = PlannerWorker(CFG, motion, sensor, np.random.default_rng(9))
+    pid = worker.pid
+    try:
+        assert worker.submit(_request(1.0))
+        assert not worker.submit(_request(1.5))  # still planning the first: skipped
+        first = _wait(worker, 1)
+        assert worker.submit(_request(2.0))
+        second = _wait(worker, 1)
+    finally:
+        worker.close()
+    for got, want in zip(first + second, expected, strict=True):
+        assert got.time_s == want.time_s
+        np.testing.assert_array_equal(got.sequence, want.sequence)
+        assert got.summary["cost_mean"] == want.summary["cost_mean"]
+    assert worker.failures == 0
+    deadline = time.monotonic() + 5.0
+    while not _gone(pid):
+        assert time.monotonic() < deadline, "planner process still running after close()"
+        time.sleep(0.05)
+
+
+def test_a_failed_plan_is_counted_and_the_next_one_served():
+    worker = PlannerWorker(CFG, build_motion(CFG), build_sensor(CFG), np.random.default_rng(1))
+    try:
+        bad = PlanRequest(1.0, STATE, np.zeros((3, 2)), np.zeros(5))  # mismatched weights
+        assert worker.submit(bad)
+        assert _wait(worker, 1) == [] and worker.failures == 1
+        assert worker.submit(_request(2.0))
+        (res,) = _wait(worker, 2)
+        assert res.time_s == 2.0 and math.isfinite(res.plan_ms)
+    finally:
+        worker.close()
+
+
+@pytest.fixture(autouse=True)
+def _no_leftover_children():
+    import multiprocessing
+
+    yield
+    assert not [p for p in multiprocessing.active_children() if p.name == "infotrack-planner"]
