@@ -40,7 +40,7 @@ CASES = [
      "altitude_m"),
     ("flightsim", ["check", "{bad}"], _edit('mode = "LOITER"', 'mode = "BARREL_ROLL"'),
      "BARREL_ROLL"),
-    ("flightsim", ["check", "{bad}"], _edit("hfov_deg = 40.0", "hfov_deg = 400.0"), "hfov_deg"),
+    ("flightsim", ["check", "{bad}"], _edit("hfov_deg = 60.0", "hfov_deg = 400.0"), "hfov_deg"),
     ("flightsim", ["check", "{bad}"], _edit("rate_hz = 10.0", "rate_hz = 0.0"), "rate_hz"),
     ("flightsim", ["check", "{bad}"], _edit('model = "infotrack_uav"', 'model = "no_such_plane"'),
      "no_such_plane"),
