@@ -44,11 +44,15 @@ def _scenario(tmp_path: Path, prior_centre: str, prior_size: str) -> Path:
          f'start_ne_m = [{TARGET_NE[0]}, {TARGET_NE[1]}]\nmotion = "static"'),
         ("centre_ne_m = [0.0, 150.0]", f"centre_ne_m = {prior_centre}"),
         ("size_m = [300.0, 300.0]", f"size_m = {prior_size}"),
+        ("on_roads = true", "on_roads = false"),  # the target is parked off the road
+        ("airspeed_mps = 16.0", "airspeed_mps = 20.0"),  # start and cruise: this test's flight
     ):  # fmt: skip
         assert old in text
         text = text.replace(old, new)
-    # the default mount (straight down) whatever the bundled demo's camera tilt is
+    # a fixed nadir 40 deg camera whatever the bundled demo's camera is
     text = re.sub(r"(?m)^mount_\w+\s*=.*$", "", text)
+    text, n = re.subn(r"\[camera\]\n(?:.*\n)*?rate_hz", "[camera]\nhfov_deg = 40.0\nrate_hz", text)
+    assert n == 1
     path = tmp_path / "faults.toml"
     path.write_text(text)
     return path
