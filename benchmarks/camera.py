@@ -27,7 +27,6 @@ Load (``os.getloadavg``) is recorded beside the timings: the machine is shared.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import resource
@@ -45,6 +44,7 @@ from camera.classify import ColourClassifier  # noqa: E402
 from camera.evaluate import Tally, demo_roads, random_case, score_frame  # noqa: E402
 from camera.geometry import CameraModel, Pose  # noqa: E402
 from camera.render import GroundScene, SceneRenderer  # noqa: E402
+from camera.runlog import report_json  # noqa: E402
 
 
 def analytic_corners(h: float, roll: float, yaw: float, hfov: float, vfov: float) -> np.ndarray:
@@ -173,10 +173,7 @@ def main(argv: list[str] | None = None) -> int:
         peak_rss_mb=round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, 1),
         load_after=" ".join(f"{x:.2f}" for x in os.getloadavg()),
     )
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(out, indent=2) + "\n")
-    json.dump(out, sys.stdout, indent=2)
-    print()
+    report_json(out, args.json)
     return 0
 
 

@@ -31,6 +31,7 @@ from pathlib import Path
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
+from camera.runlog import report_json  # noqa: E402
 from companion.app.campaign import campaign_from_dict, run_campaign  # noqa: E402
 
 
@@ -101,11 +102,7 @@ def main(argv: list[str] | None = None) -> int:
         "speedup_2_over_1": r2 / r1,
         "identical_results": results[1] == results[2],
     }
-    text = json.dumps(out, indent=2)
-    print(text)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
+    report_json(out, args.json)
     return 0
 
 

@@ -23,12 +23,12 @@ for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_name, "1")  # as the companion CLI does
 
 import argparse  # noqa: E402
-import json  # noqa: E402
 import time  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from camera.runlog import report_json  # noqa: E402
 from companion.tracking import (  # noqa: E402
     ESTIMATORS,
     FootprintSensor,
@@ -109,11 +109,7 @@ def main(argv: list[str] | None = None) -> int:
                 )
     load = os.getloadavg()
     print(f"load average at the end: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}", file=sys.stderr)
-    text = json.dumps(out, indent=2)
-    print(text)
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
+    report_json(out, args.json)
     return 0
 
 

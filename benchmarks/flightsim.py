@@ -25,7 +25,6 @@ Load (``os.getloadavg``) is recorded beside the timings: the machine is shared.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -38,6 +37,7 @@ import numpy as np
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
+from camera.runlog import report_json  # noqa: E402
 from flightsim import maneuvers  # noqa: E402
 from flightsim.scenario import load_scenario  # noqa: E402
 from flightsim.sim import Simulation  # noqa: E402
@@ -116,9 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     res.update(ten_minute_flight(sc))
     res.update(autopilot_figures(sc, "kinematic", "kinematic_"))
     res["load_after"] = os.getloadavg()
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(res, indent=2) + "\n")
-    print(json.dumps(res, indent=2))
+    report_json(res, args.json)
     return 0
 
 

@@ -43,6 +43,8 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
+from camera.runlog import report_json  # noqa: E402
+
 mavlink = mavutil.mavlink
 ROOT = Path(__file__).resolve().parents[1]
 MEASURED = ("ATTITUDE", "GLOBAL_POSITION_INT")
@@ -294,10 +296,8 @@ def main(argv: list[str] | None = None) -> int:
         "loadavg_end": list(os.getloadavg()),
         "out": str(tmp),
     }
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
-    print(json.dumps({k: result[k] for k in ("crashes", "packets_sent", "telemetry_rate_ratio",
-                                             "bad_setpoints_applied")}))  # fmt: skip
+    shown = ("crashes", "packets_sent", "telemetry_rate_ratio", "bad_setpoints_applied")
+    report_json(result, args.json, shown)
     return 0
 
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import json
 import math
 import os
 import sys
@@ -28,6 +27,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
 from camera.geometry import CameraModel  # noqa: E402
 from camera.roads import Road, RoadNetwork  # noqa: E402
+from camera.runlog import report_json  # noqa: E402
 from companion.planning.platform import CoordinatedTurn, PlatformState  # noqa: E402
 from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig  # noqa: E402
 from companion.tracking.camera_sensor import CameraSensor  # noqa: E402
@@ -96,11 +96,7 @@ def main(argv: list[str] | None = None) -> int:
     out["optional"] = {
         m: importlib.util.find_spec(m) is not None for m in ("numba", "threadpoolctl")
     }
-    text = json.dumps(out, indent=2)
-    print(text)
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(text + "\n")
+    report_json(out, args.json)
     return 0
 
 

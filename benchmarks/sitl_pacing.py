@@ -37,6 +37,7 @@ sys.path.insert(0, str(ROOT))
 
 from camera.frame_wire import HEADER, unpack_header  # noqa: E402
 from camera.frame_wire import _recv_exact as _exact  # noqa: E402
+from camera.runlog import report_json  # noqa: E402
 
 
 def _free_port(kind: int) -> int:
@@ -133,9 +134,7 @@ def main() -> int:
         "loadavg": {"before": load_before, "after": os.getloadavg()},
         "cpus": os.cpu_count(),
     }
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(result, indent=2) + "\n")
-    print(json.dumps(result, indent=2))
+    report_json(result, args.json)
     return 0
 
 

@@ -26,12 +26,12 @@ for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import gc  # noqa: E402
-import json  # noqa: E402
 import math  # noqa: E402
 import time  # noqa: E402
-from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
+
+from camera.runlog import report_json  # noqa: E402
 
 
 def rss_mb() -> float:
@@ -138,9 +138,7 @@ def main(argv: list[str] | None = None) -> int:
         "loadavg_start": list(load0),
         "loadavg_end": list(os.getloadavg()),
     }
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
-    print(json.dumps({k: out[k] for k in ("rss_growth_mb_per_hour", "sim_s", "wall_s", "frames")}))
+    report_json(out, args.json, ("rss_growth_mb_per_hour", "sim_s", "wall_s", "frames"))
     return 0
 
 

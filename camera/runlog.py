@@ -67,6 +67,18 @@ def write_json(path: str | Path, obj: Any) -> None:
         raise UserError(f"{p}: cannot write: {exc.strerror}") from None
 
 
+def report_json(
+    obj: Any, path: str | Path | None = None, show: tuple[str, ...] | None = None
+) -> None:
+    """A command's JSON result: written to ``path`` (parents made) when given, and printed to
+    stdout, all of it or only the ``show`` keys (the shared tail of the benchmarks)."""
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, obj)
+    shown = obj if show is None else {k: obj[k] for k in show}
+    print(json.dumps(_plain(shown), indent=2))
+
+
 class JsonlWriter:
     """Append-only JSON-lines log, flushed after every record."""
 

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import Delaunay, cKDTree
 
-from companion.tracking.entropy import _virtual_particles
+from companion.tracking.entropy import virtual_particles
 
 PAIR_TOL = 1e-3  # |x - y| <= PAIR_TOL * max(x, y): first divided difference by series
 TRIPLE_TOL = 0.05  # (hi - lo) <= TRIPLE_TOL * hi: whole triangle by Taylor series
@@ -65,7 +65,7 @@ def triangulate(positions: np.ndarray, radius: float) -> Triangulation:
 
 
 def virtual_points(x: np.ndarray, r: float, directions: int = 8) -> np.ndarray:
-    """``companion.tracking.entropy._virtual_particles`` (the reference; same points, same order)
+    """``companion.tracking.entropy.virtual_particles`` (the reference; same points, same order)
     for 2-D particles, with most rejections done on a grid: the ring candidates ``x_i + r (cos,
     sin)`` are kept when no particle is nearer than ``r (1 - 1e-9)``, and a candidate in a grid
     cell (side below that distance over sqrt 2) holding a particle has one nearer, so only the
@@ -73,7 +73,7 @@ def virtual_points(x: np.ndarray, r: float, directions: int = 8) -> np.ndarray:
     one), whose search stops at that distance."""
     x = np.asarray(x, float)
     if x.ndim != 2 or x.shape[1] != 2 or len(x) == 0 or not r > 0.0:
-        return _virtual_particles(x, r, directions)
+        return virtual_particles(x, r, directions)
     ang = 2.0 * np.pi * np.arange(directions) / directions
     ring = r * np.stack([np.cos(ang), np.sin(ang)], axis=1)
     cand = (x[:, None, :] + ring[None, :, :]).reshape(-1, 2)

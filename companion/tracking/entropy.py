@@ -145,7 +145,7 @@ def _entropy_linear_2d(tri_pts: np.ndarray, tri_f: np.ndarray) -> float:
     return j / z + math.log(z)
 
 
-def _virtual_particles(x: np.ndarray, r: float, directions: int = 8) -> np.ndarray:
+def virtual_particles(x: np.ndarray, r: float, directions: int = 8) -> np.ndarray:
     """Points at distance ``r`` from the particles that are at least ``r`` from every particle."""
     d = x.shape[1]
     if d == 1:
@@ -172,7 +172,7 @@ def piecewise_linear(
     if not np.any(np.isfinite(lf)):
         return float("nan")
     f = np.exp(np.maximum(lf - np.max(lf), -700.0))
-    virt = _virtual_particles(x, motion.radius(dt))
+    virt = virtual_particles(x, motion.radius(dt))
     nodes = np.vstack([x, virt])
     vals = np.concatenate([f, np.zeros(len(virt))])
     if x.shape[1] == 1:

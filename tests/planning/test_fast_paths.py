@@ -13,7 +13,7 @@ from companion.planning.pl_entropy import virtual_points
 from companion.planning.platform import CoordinatedTurn, PlatformState
 from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig, candidate_controls
 from companion.tracking.camera_sensor import CameraSensor
-from companion.tracking.entropy import _virtual_particles
+from companion.tracking.entropy import virtual_particles
 from companion.tracking.motion import RandomWalk
 
 SENSOR = CameraSensor(CameraModel(640, 480, hfov_rad=math.radians(24.0)))
@@ -27,13 +27,13 @@ def test_virtual_points_equal_tracking_reference(spread):
     rng = np.random.default_rng(21)
     x = rng.normal(0.0, spread, (3000, 2))
     x = np.vstack([x, x[:5] + np.array([2.0 * R, 0.0])])  # a few near-isolated points at the edge
-    ref = _virtual_particles(x, R)
+    ref = virtual_particles(x, R)
     got = virtual_points(x, R)
     assert len(ref) > 0
     assert np.array_equal(got, ref)
     # a candidate exactly on a cell boundary or at distance ~r: the 1e-9 margin is respected
     pair = np.array([[0.0, 0.0], [R, 0.0]])
-    assert np.array_equal(virtual_points(pair, R), _virtual_particles(pair, R))
+    assert np.array_equal(virtual_points(pair, R), virtual_particles(pair, R))
 
 
 def test_kernel_exponents_given_min_equal_numpy_reference():

@@ -150,7 +150,7 @@ def test_interval_integral_close_values() -> None:
 def test_virtual_particles_lie_on_the_radius_and_outside_it() -> None:
     rng = np.random.default_rng(1)
     x = rng.normal(0, 1, (200, 2))
-    v = E._virtual_particles(x, 2.0)
+    v = E.virtual_particles(x, 2.0)
     d = np.min(np.linalg.norm(v[:, None, :] - x[None, :, :], axis=2), axis=1)
     assert len(v) > 0 and np.all(d >= 2.0 - 1e-9) and np.all(d <= 2.0 + 1e-9)
 
