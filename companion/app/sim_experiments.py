@@ -38,6 +38,7 @@ from companion.tracking.prior import uniform_prior
 
 GUIDED = 15
 U_MAX = 0.2  # Table 2
+SIM3_PRIOR_HALF_EXTENT_M = (10.0, 10.0)
 ENTROPY_ESTIMATOR = "piecewise-linear"  # the paper's
 
 
@@ -87,7 +88,10 @@ def paper_specs(
         "sim3": ExperimentSpec(
             "sim3",
             "paper-sim3",
-            (50.0, 50.0),
+            # a detected target, as in Figure 7 (the paths curve away from a known target, then
+            # approach it): the box's 5.8 m standard deviation is about one bearing's ground
+            # error at 150 m (150 tan 2.5 deg = 6.5 m), not a search area
+            SIM3_PRIOR_HALF_EXTENT_M,
             "target",
             (ControllerSpec("long", "rhc", long), ControllerSpec("short", "rhc", short)),
             4,
