@@ -52,7 +52,7 @@ def test_bundled_scenarios_load():
                 "prior": {"on_roads": True, "centre_ne_m": [5000.0, 0.0]},
                 "world": {"roads": [{"points_m": [[0, 0], [0, 400]]}]},
             },
-            "key 'prior.on_roads': the prior box meets no road",
+            "key 'prior.on_roads': the prior box holds too little road",
         ),
         ({"planner": {"controller": "pid"}}, "key 'planner.controller'"),
         ({"planner": {"n_samples": 1}}, "key 'planner.n_samples'"),

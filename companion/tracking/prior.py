@@ -19,7 +19,7 @@ def uniform_prior(
     """``n`` points (n, 2) uniform in the box ``centre +/- half``; with a road network, only those
     within its capture distance of a road (a road vehicle's prior: eq. 16 holds a target off the
     road almost still, so off-road particles would keep a search where no car can be).
-    ValueError if the box meets no road."""
+    ValueError if too few of its points lie near a road."""
     centre = np.asarray(centre, float)
     half = np.asarray(half, float)
     if roads is None or len(roads) == 0:
@@ -33,4 +33,4 @@ def uniform_prior(
         got += len(p)
         if got >= n:
             return np.vstack(out)[:n]
-    raise ValueError("the prior box meets no road (within the capture distance)")
+    raise ValueError("the prior box holds too little road (within the capture distance)")

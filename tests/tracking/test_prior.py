@@ -29,5 +29,24 @@ def test_road_prior_keeps_only_the_road_corridor_of_the_box():
 
 
 def test_road_prior_of_a_box_away_from_every_road_is_an_error():
-    with pytest.raises(ValueError, match="meets no road"):
+    with pytest.raises(ValueError, match="too little road"):
         uniform_prior(np.random.default_rng(3), [0.0, 2000.0], [100.0, 100.0], 10, ROADS)
+
+
+def test_live_filter_with_too_thin_a_road_corridor_is_a_user_error(monkeypatch):
+    import companion.tracking.prior as prior_mod
+    from camera.config import UserError
+    from companion.app.config import companion_config
+    from companion.app.live import build_filter, build_motion
+
+    cfg = companion_config(
+        {
+            "prior": {"on_roads": True, "centre_ne_m": [0.0, 0.0], "size_m": [1000.0, 1000.0]},
+            "world": {"roads": [{"points_m": [[0, 0], [0, 50]]}]},
+        }
+    )
+    monkeypatch.setattr(prior_mod, "MAX_DRAWS", 1)  # the corridor holds ~1 in 1000 of the box
+    with pytest.raises(
+        UserError, match=r"key 'prior\.on_roads': the prior box holds too little road"
+    ):
+        build_filter(cfg, build_motion(cfg), np.random.default_rng(0))
