@@ -94,3 +94,22 @@ def _no_leftover_children():
 
     yield
     assert not [p for p in multiprocessing.active_children() if p.name == "infotrack-planner"]
+
+
+def test_a_killed_planner_process_is_restarted_and_plans_again():
+    import signal
+
+    worker = PlannerWorker(CFG, build_motion(CFG), build_sensor(CFG), np.random.default_rng(2))
+    try:
+        first = worker.pid
+        os.kill(first, signal.SIGKILL)
+        deadline = time.monotonic() + 10.0
+        while not _gone(first):
+            assert time.monotonic() < deadline, "the killed planner did not end"
+            time.sleep(0.05)
+        assert worker.submit(_request(3.0))  # notices the death, restarts, queues
+        assert worker.restarts == 1 and worker.pid != first
+        (res,) = _wait(worker, 1)
+        assert res.time_s == 3.0
+    finally:
+        worker.close()

@@ -172,21 +172,35 @@ class PlannerWorker:
         self._out = ctx.Queue()
         self._pending = 0  # requests submitted and not yet answered
         self.failures = 0
-        controller = PlanController(cfg, motion, sensor, rng)
-        self._proc = ctx.Process(
+        self.restarts = 0
+        self._ctx = ctx
+        self._controller = PlanController(cfg, motion, sensor, rng)
+        self._proc = self._start()
+
+    def _start(self) -> Any:
+        proc = self._ctx.Process(
             target=_serve_plans,
-            args=(controller, self._in, self._out, os.getpid()),
+            args=(self._controller, self._in, self._out, os.getpid()),
             name="infotrack-planner",
             daemon=True,
         )
-        self._proc.start()
+        proc.start()
+        return proc
 
     @property
     def pid(self) -> int | None:
         return self._proc.pid
 
     def submit(self, req: PlanRequest) -> bool:
-        """Queue a request; False (skipped) while the previous one is still being planned."""
+        """Queue a request; False (skipped) while the previous one is still being planned. A
+        planner process that died (killed, out of memory) is counted and started again."""
+        if not self._proc.is_alive():
+            log.warning(
+                "planner process %s ended (exit %s): restarting", self.pid, self._proc.exitcode
+            )
+            self.restarts += 1
+            self._pending = 0
+            self._proc = self._start()
         if self._pending >= 1:
             return False
         try:
@@ -545,6 +559,7 @@ class LiveRun:
             "video_counters": dict(src),
             "counters": dict(self.counters),
             "planner_failures": self.planner.failures if self.planner else 0,
+            "planner_restarts": self.planner.restarts if self.planner else 0,
         }
 
     def _setpoint_rate(self) -> float | None:

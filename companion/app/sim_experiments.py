@@ -263,9 +263,12 @@ def run_one(
         centre = np.asarray(scenario.target.start_ne, float) + prior_rng.uniform(-half, half)
     else:
         centre = np.zeros(2)
-    prior = sample_prior(
-        prior_rng, centre, half, n_particles, scenario.roads if road_prior else None
-    )
+    try:
+        prior = uniform_prior(
+            prior_rng, centre, half, n_particles, scenario.roads if road_prior else None
+        )
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
     pf = ParticleFilter.from_prior(motion, np.random.default_rng(pf_ss), prior)
     plan_rng = np.random.default_rng(plan_ss)
     platform = CoordinatedTurn(U_MAX)
@@ -350,20 +353,6 @@ def run_one(
         log.predicted_bound.append(pred_bound)
         k += 1
     return log, run_metrics(log, spec.cost_horizon_steps, dt)
-
-
-def sample_prior(
-    rng: np.random.Generator,
-    centre: np.ndarray,
-    half: np.ndarray,
-    n: int,
-    roads: Any = None,
-) -> np.ndarray:
-    """``tracking.prior.uniform_prior`` with its error as a user error."""
-    try:
-        return uniform_prior(rng, centre, half, n, roads)
-    except ValueError as exc:
-        raise UserError(str(exc)) from None
 
 
 def _proportional_sequence(
