@@ -112,10 +112,9 @@ class PlanController:
     def __init__(self, cfg: CompanionConfig, motion, sensor: CameraSensor, rng) -> None:
         p = cfg.planner
         self.platform = CoordinatedTurn(p["u_max_rad_s"])
-        self.kind = p["controller"]
         self.rng = rng
         self.planner = None
-        if self.kind == "rhc":
+        if p["controller"] == "rhc":
             rhc = RhcConfig(
                 n_u=p["n_u"],
                 n_c=p["n_c"],
