@@ -65,6 +65,8 @@ class AutopilotParams:
     """Limits and mode settings (the scenario's ``[autopilot]`` table; degrees converted)."""
 
     cruise_airspeed_mps: float = 20.0
+    airspeed_min_mps: float = 14.0  # ArduPlane AIRSPEED_MIN: the range DO_CHANGE_SPEED accepts
+    airspeed_max_mps: float = 25.0  # ArduPlane AIRSPEED_MAX
     roll_limit_rad: float = math.radians(45.0)
     roll_rate_limit_rps: float = math.radians(120.0)
     pitch_limit_rad: float = math.radians(20.0)
@@ -133,9 +135,11 @@ class Autopilot:
     K_CLIMB_P = 0.05  # rad per m/s of climb error
     K_CLIMB_I = 0.03
     K_TURN_FF = 0.12  # rad of extra pitch per unit of (1/cos(phi) - 1)
-    K_SPEED_P = 0.08  # throttle per m/s
-    K_SPEED_I = 0.04
+    K_SPEED_P = 0.15  # throttle per m/s
+    K_SPEED_I = 0.02
     K_THR_CLIMB = 0.06  # throttle per m/s of climb demand
+    SPEED_ACCEL_MPS2 = 1.0  # airspeed demand slew rate
+    K_SPEED_FF = 0.03  # throttle per m/s of demand above cruise (the trim throttle's slope)
     K_COURSE = 1.4  # rad of roll per rad of course error
     K_ORBIT = 1.5  # vector-field gain (dimensionless)
 
@@ -151,6 +155,7 @@ class Autopilot:
         self.last_demands: Demands | None = None
         self._target: AttitudeTarget | None = None
         self._guided_loiter = False
+        self._airspeed_override: float | None = None
         self._state: VehicleState | None = None
         self._hold_alt = 150.0
         self._trim = Controls()
@@ -165,6 +170,7 @@ class Autopilot:
         self.armed = True
         self._target = None
         self._guided_loiter = False
+        self._airspeed_override = None
         self.targets_accepted = self.targets_ignored = self.targets_rejected = 0
         self.mode_changes_rejected = 0
         self._hold_alt = state.altitude_m
@@ -185,8 +191,30 @@ class Autopilot:
             return False
         if mode != self.mode:
             self.mode = mode
+            self._airspeed_override = None  # as ArduPlane's Mode::enter
             if self._state is not None:
                 self._enter(mode, self._state)
+        return True
+
+    @property
+    def airspeed_target_mps(self) -> float:
+        """The airspeed the navigation modes hold: cruise, or GUIDED's DO_CHANGE_SPEED value."""
+        if self.mode == GUIDED and self._airspeed_override is not None:
+            return self._airspeed_override
+        return self.params.cruise_airspeed_mps
+
+    def set_airspeed(self, airspeed_mps: float | None) -> bool:
+        """MAV_CMD_DO_CHANGE_SPEED (airspeed): hold ``airspeed_mps`` in GUIDED until the next
+        mode change (ArduPlane clears it on every mode entry); None goes back to cruise. False,
+        and no change, outside [airspeed_min_mps, airspeed_max_mps] (ArduPlane refuses those)."""
+        if airspeed_mps is None:
+            self._airspeed_override = None
+            return True
+        p = self.params
+        v = float(airspeed_mps)
+        if not (math.isfinite(v) and p.airspeed_min_mps <= v <= p.airspeed_max_mps):
+            return False
+        self._airspeed_override = v
         return True
 
     def arm(self, armed: bool) -> bool:
@@ -270,6 +298,7 @@ class Autopilot:
         self._i_pitch = 0.0
         self._i_climb = 0.0 if state is None else state.pitch
         self._i_speed = 0.0
+        self._speed_sp = None if state is None else state.airspeed_mps
         self._i_ay = 0.0
 
     def _enter(self, mode: int, state: VehicleState) -> None:
@@ -296,7 +325,7 @@ class Autopilot:
                 return Demands(
                     t.roll_rad,
                     self.loiter.altitude_m,
-                    p.cruise_airspeed_mps,
+                    self.airspeed_target_mps,
                     t.pitch_rad,
                     t.throttle,
                 )
@@ -323,7 +352,7 @@ class Autopilot:
         vg = max(s.groundspeed_mps, 1.0)
         ff = lam * math.atan(vg * vg / (G_MPS2 * radius)) if abs(dist - radius) < radius else 0.0
         roll = ff + self.K_COURSE * err
-        return Demands(roll, lo.altitude_m, self.params.cruise_airspeed_mps)
+        return Demands(roll, lo.altitude_m, self.airspeed_target_mps)
 
     def _inner(self, s: VehicleState, d: Demands, dt: float) -> Controls:
         p = self.params
@@ -383,14 +412,24 @@ class Autopilot:
         if d.throttle is not None:
             throttle = d.throttle
         else:
-            e_speed = d.airspeed_mps - s.airspeed_mps
-            self._i_speed = float(_clip(self._i_speed + self.K_SPEED_I * e_speed * dt, -0.5, 0.5))
-            throttle = (
+            # the demand slews at SPEED_ACCEL (TECS limits its rate too), and the integrator
+            # holds while the throttle is saturated toward the error (no windup, no overshoot)
+            sp = s.airspeed_mps if self._speed_sp is None else self._speed_sp
+            step = self.SPEED_ACCEL_MPS2 * dt
+            self._speed_sp = sp + float(_clip(d.airspeed_mps - sp, -step, step))
+            e_speed = self._speed_sp - s.airspeed_mps
+            base = (
                 self._trim.throttle
+                + self.K_SPEED_FF * (self._speed_sp - p.cruise_airspeed_mps)
                 + self.K_SPEED_P * e_speed
-                + self._i_speed
                 + self.K_THR_CLIMB * climb_demand
             )
+            unsaturated = 0.0 < base + self._i_speed < 1.0
+            if unsaturated or (base + self._i_speed >= 1.0) == (e_speed < 0.0):
+                self._i_speed = float(
+                    _clip(self._i_speed + self.K_SPEED_I * e_speed * dt, -0.5, 0.5)
+                )
+            throttle = base + self._i_speed
         if not self.armed:
             throttle = 0.0
         return Controls(

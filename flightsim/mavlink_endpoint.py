@@ -582,14 +582,17 @@ class MavlinkEndpoint:
             mavlink.MAV_PARAM_TYPE_INT16,
             mavlink.MAV_PARAM_TYPE_REAL32,
         )
+        ap_params = self.sim.autopilot.params
+        fixed = lambda v: False  # noqa: E731 (read-only parameters)
         params = [
             Param("FORMAT_VERSION", 13, i16, lambda v: False),
             Param("SYSID_THISMAV", self.sysid, i16, lambda v: False),
             Param("SYSID_MYGCS", 255, i16),
             Param("LIM_ROLL_CD", self.max_roll_deg * 100, i16, lambda v: False),
             Param("WP_LOITER_RAD", self.loiter_radius_m, i16, self._set_loiter_radius),
-            Param("ARSPD_FBW_MIN", 9, i16),
-            Param("ARSPD_FBW_MAX", 22, i16),
+            Param("ARSPD_FBW_MIN", round(ap_params.airspeed_min_mps), i16, fixed),
+            Param("ARSPD_FBW_MAX", round(ap_params.airspeed_max_mps), i16, fixed),
+            Param("TRIM_ARSPD_CM", round(ap_params.cruise_airspeed_mps * 100), i16, fixed),
             Param("GUID_TIMEOUT", 3.0, r32, lambda v: False),
             Param("BRD_SAFETY_DEFLT", 0, i8),
             Param("ARMING_CHECK", 1, i8),
@@ -876,6 +879,16 @@ class MavlinkEndpoint:
         self.heading_target = (math.radians(p[1]), accel)
         return mavlink.MAV_RESULT_ACCEPTED
 
+    def _cmd_change_speed(self, link: Link, p: list, is_int: bool, msg: Any) -> int:
+        """Airspeed (speed type 0) only, as ArduPlane's do_change_speed: -2 restores cruise, a
+        value outside [AIRSPEED_MIN, AIRSPEED_MAX] is FAILED; the throttle parameter is ignored.
+        The value holds in GUIDED until the next mode change."""
+        if p[0] != 0.0:
+            return mavlink.MAV_RESULT_DENIED  # ground/climb/descent speed: not simulated
+        ap = self.sim.autopilot
+        ok = ap.set_airspeed(None if p[1] == -2.0 else float(p[1]))
+        return mavlink.MAV_RESULT_ACCEPTED if ok else mavlink.MAV_RESULT_FAILED
+
     # Unknown message ids: FAILED, as ArduPilot answers (GCS_Common.cpp).
     def _cmd_set_message_interval(self, link: Link, p: list, is_int: bool, msg: Any) -> int:
         name = _message_name(int(p[0]))
@@ -925,6 +938,7 @@ class MavlinkEndpoint:
         mavlink.MAV_CMD_COMPONENT_ARM_DISARM: _cmd_arm_disarm,
         mavlink.MAV_CMD_DO_REPOSITION: _cmd_reposition,
         mavlink.MAV_CMD_GUIDED_CHANGE_HEADING: _cmd_change_heading,
+        mavlink.MAV_CMD_DO_CHANGE_SPEED: _cmd_change_speed,
         mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: _cmd_set_message_interval,
         mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: _cmd_get_message_interval,
         mavlink.MAV_CMD_REQUEST_MESSAGE: _cmd_request_message,

@@ -25,7 +25,7 @@ from flightsim.autopilot import SUPPORTED_MODES, AutopilotParams, mode_number
 from flightsim.vehicle import InitialState, KinematicParams, Wind
 
 SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "configs" / "scenarios"
-COMPANION_SECTIONS = ("prior", "tracker", "planner", "companion")
+COMPANION_SECTIONS = ("prior", "tracker", "planner", "speed", "companion")
 
 TOP_FIELDS = (
     Field("name", str, "", doc="free-text scenario name"),
@@ -67,6 +67,8 @@ INITIAL_FIELDS = (
 )
 AUTOPILOT_FIELDS = (
     Field("cruise_airspeed_mps", float, 20.0, lo=8.0, hi=60.0, doc="airspeed hold target"),
+    Field("airspeed_min_mps", float, 14.0, lo=8.0, hi=60.0, doc="lowest DO_CHANGE_SPEED airspeed"),
+    Field("airspeed_max_mps", float, 25.0, lo=8.0, hi=60.0, doc="highest DO_CHANGE_SPEED airspeed"),
     Field("roll_limit_deg", float, 45.0, lo=5.0, hi=80.0, doc="bank limit"),
     Field("roll_rate_limit_dps", float, 120.0, lo=5.0, hi=720.0, doc="roll target slew limit"),
     Field("pitch_limit_deg", float, 20.0, lo=2.0, hi=45.0, doc="pitch limit (up and down)"),
@@ -273,8 +275,16 @@ def scenario_from_dict(raw: dict[str, Any], path: Path | None = None) -> Scenari
     assert initial_mode in SUPPORTED_MODES
 
     ap = read_table(raw.get("autopilot"), AUTOPILOT_FIELDS, "autopilot")
+    if not ap["airspeed_min_mps"] <= ap["cruise_airspeed_mps"] <= ap["airspeed_max_mps"]:
+        raise ConfigError(
+            f"key 'autopilot.cruise_airspeed_mps': must lie in [airspeed_min_mps, "
+            f"airspeed_max_mps] = [{ap['airspeed_min_mps']:g}, {ap['airspeed_max_mps']:g}], "
+            f"got {ap['cruise_airspeed_mps']:g}"
+        )
     autopilot = AutopilotParams(
         cruise_airspeed_mps=ap["cruise_airspeed_mps"],
+        airspeed_min_mps=ap["airspeed_min_mps"],
+        airspeed_max_mps=ap["airspeed_max_mps"],
         roll_limit_rad=math.radians(ap["roll_limit_deg"]),
         roll_rate_limit_rps=math.radians(ap["roll_rate_limit_dps"]),
         pitch_limit_rad=math.radians(ap["pitch_limit_deg"]),

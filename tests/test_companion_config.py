@@ -9,6 +9,7 @@ from companion.app.config import (
     COMPANION_FIELDS,
     PLANNER_FIELDS,
     PRIOR_FIELDS,
+    SPEED_FIELDS,
     TRACKER_FIELDS,
     companion_config,
     load_companion_config,
@@ -23,6 +24,7 @@ def test_every_companion_key_is_documented():
         ("prior", PRIOR_FIELDS),
         ("tracker", TRACKER_FIELDS),
         ("planner", PLANNER_FIELDS),
+        ("speed", SPEED_FIELDS),
         ("companion", COMPANION_FIELDS),
     ):
         part = doc.split(f"### `[{section}]`", 1)
@@ -42,6 +44,9 @@ def test_bundled_scenarios_load():
     "raw, fragment",
     [
         ({"tracker": {"particles": 5}}, "key 'tracker.particles': must be >= 10"),
+        ({"speed": {"cruise_mps": 30.0}}, "key 'speed.cruise_mps': must lie in [min_mps, max_mps]"),
+        ({"speed": {"control": "yes"}}, "key 'speed.control'"),
+        ({"speed": {"gain_per_s": -0.1}}, "key 'speed.gain_per_s'"),
         ({"tracker": {"estimator": "magic"}}, "key 'tracker.estimator'"),
         ({"tracker": {"motoin": "road"}}, "unknown key 'tracker.motoin'"),
         ({"prior": {"size_m": [300.0, -1.0]}}, "key 'prior.size_m'"),

@@ -1,9 +1,9 @@
 """The companion's view of a scenario file: the sections it uses, validated with one-line errors.
 
 The companion reads the shared tables through the camera package's schemas (``[home]``,
-``[camera]``, ``[[world.roads]]``, ``[classifier]``, ``[render.target]`` for the target's size) and
-owns ``[prior]``, ``[tracker]``, ``[planner]`` and ``[companion]``. Other sections belong to the
-simulator and are not read here. Without a file every value has its default.
+``[camera]``, ``[[world.roads]]``, ``[classifier]``, ``[render.target]`` for the target's size)
+and owns ``[prior]``, ``[tracker]``, ``[planner]``, ``[speed]`` and ``[companion]``. Other
+sections belong to the simulator and are not read here. Without a file every value has its default.
 """
 
 from __future__ import annotations
@@ -105,6 +105,22 @@ PLANNER_FIELDS = (
     Field("gain_per_s", float, 0.5, lo=0.0, lo_open=True, hi=10.0, doc="proportional gain"),
     Field("max_roll_deg", float, 35.0, lo=1.0, hi=60.0, doc="roll setpoint limit"),
 )
+SPEED_FIELDS = (
+    Field("control", bool, False, doc="command the airspeed (ArduPilot, engaged only)"),
+    Field("cruise_mps", float, 20.0, lo=5.0, hi=100.0, doc="airspeed while searching"),
+    Field("min_mps", float, 14.0, lo=5.0, hi=100.0, doc="lowest airspeed commanded"),
+    Field("max_mps", float, 25.0, lo=5.0, hi=100.0, doc="highest airspeed commanded"),
+    Field("gain_per_s", float, 0.1, lo=0.0, hi=10.0, doc="(m/s) per metre the target is ahead"),
+    Field(
+        "track_sigma_m",
+        float,
+        30.0,
+        lo=0.0,
+        lo_open=True,
+        hi=1e4,
+        doc="estimate spread (sqrt trace of covariance) above which it flies cruise",
+    ),
+)
 COMPANION_FIELDS = (
     Field("telemetry_hz", float, 50.0, lo=25.0, hi=200.0, doc="ATTITUDE/GLOBAL_POSITION_INT rate"),
     Field("setpoint_hz", float, 10.0, lo=2.0, hi=50.0, doc="SET_ATTITUDE_TARGET stream rate"),
@@ -157,6 +173,7 @@ class CompanionConfig:
     prior_on_roads: bool
     tracker: dict
     planner: dict
+    speed: dict
     link: dict
 
     @property
@@ -203,6 +220,12 @@ def companion_config(raw: dict, path: Path | None = None) -> CompanionConfig:
             f"({r_full:g}), got {r_zero:g}"
         )
     planner = read_table(raw.get("planner"), PLANNER_FIELDS, "planner")
+    speed = read_table(raw.get("speed"), SPEED_FIELDS, "speed")
+    if not speed["min_mps"] <= speed["cruise_mps"] <= speed["max_mps"]:
+        raise ConfigError(
+            f"key 'speed.cruise_mps': must lie in [min_mps, max_mps] = "
+            f"[{speed['min_mps']:g}, {speed['max_mps']:g}], got {speed['cruise_mps']:g}"
+        )
     link = read_table(raw.get("companion"), COMPANION_FIELDS, "companion")
     centre = _pair(prior["centre_ne_m"], "prior.centre_ne_m")
     size = _pair(prior["size_m"], "prior.size_m", positive=True)
@@ -227,6 +250,7 @@ def companion_config(raw: dict, path: Path | None = None) -> CompanionConfig:
         bool(prior["on_roads"]),
         tracker,
         planner,
+        speed,
         link,
     )
 

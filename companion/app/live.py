@@ -31,11 +31,12 @@ from camera.runlog import JsonlWriter, make_run_dir, versions, write_json
 from camera.signing import load_signing_key
 from companion.app.config import CompanionConfig, load_companion_config
 from companion.app.tracker_loop import FrameResult, FrameTracker, draw_overlay, frame_record
-from companion.link.engagement import Engagement
+from companion.link.engagement import Engagement, SpeedCommandGate
 from companion.link.mavlink_link import AutopilotLink
 from companion.planning.platform import CoordinatedTurn, PlatformState, bank_angle
 from companion.planning.proportional import ProportionalController
 from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
+from companion.planning.speed import SpeedPolicy, footprint_lead_m
 from companion.tracking.camera_sensor import CameraSensor
 from companion.tracking.entropy import DEFAULT_ESTIMATOR
 from companion.tracking.filter import ParticleFilter
@@ -45,6 +46,7 @@ from companion.video.sources import FrameSource, VideoFrame, open_source
 
 log = logging.getLogger(__name__)
 DO_SET_MODE = 176  # MAV_CMD_DO_SET_MODE
+DO_CHANGE_SPEED = 178  # MAV_CMD_DO_CHANGE_SPEED
 
 
 # ----------------------------------------------------------------------------- building blocks
@@ -80,6 +82,16 @@ def build_filter(cfg: CompanionConfig, motion, rng: np.random.Generator) -> Part
     except ValueError as exc:  # a box whose road corridor is too thin for the particle count
         raise UserError(f"{cfg.path or 'config'}: key 'prior.on_roads': {exc}") from None
     return ParticleFilter.from_prior(motion, rng, prior)
+
+
+def build_speed_policy(cfg: CompanionConfig) -> SpeedPolicy | None:
+    """The ``[speed]`` airspeed law, or None when ``control`` is off."""
+    sp = cfg.speed
+    if not sp["control"]:
+        return None
+    return SpeedPolicy(
+        sp["cruise_mps"], sp["min_mps"], sp["max_mps"], sp["gain_per_s"], sp["track_sigma_m"]
+    )
 
 
 def estimator_name(cfg: CompanionConfig) -> str:
@@ -285,6 +297,11 @@ class LiveRun:
         self.engagement: Engagement | None = None
         self.plan: PlanResult | None = None
         self.roll_cmd = 0.0
+        self.speed_policy = build_speed_policy(cfg)
+        self.speed_gate = SpeedCommandGate()
+        self._speed_refusal_seen: float | None = None
+        self.airspeed_cmd: float | None = None  # set by the main loop, sent by the commander
+        self.airspeed_sent: list[tuple[float, float]] = []
         self.frame_to_update_ms: list[float] = []
         self.plan_ms: list[float] = []
         self.setpoint_times: list[float] = []
@@ -382,6 +399,11 @@ class LiveRun:
         if state is None:
             self.counters["plans_no_pose"] += 1
             return
+        if self.speed_policy is not None:
+            mean, cov = self.tracker.pf.estimate()
+            lead = footprint_lead_m(self.cfg.camera, state.altitude_m)
+            v = self.speed_policy.command(state, mean, cov, lead)
+            self.airspeed_cmd = round(v * 2.0) / 2.0  # 0.5 m/s steps: fewer commands
         snap = self.tracker.snapshot(self.cfg.tracker["plan_particles"], self.snap_rng)
         if not self.planner.submit(PlanRequest(t, state, snap.positions, snap.log_weights)):
             self.counters["plans_skipped_busy"] += 1
@@ -395,6 +417,7 @@ class LiveRun:
                 "time_s": res.time_s,
                 "sequence": res.sequence.tolist(),
                 "plan_ms": res.plan_ms,
+                "airspeed_cmd": self.airspeed_cmd,
                 "planned_path_ne": res.path_ne,
                 **{k: v for k, v in res.summary.items() if k != "sequence"},
             }
@@ -424,6 +447,22 @@ class LiveRun:
             self.roll_cmd = self._roll_command(t_ap)
             if self.link.send_roll_setpoint(self.roll_cmd):
                 self.setpoint_times.append(t_ap)
+        self._speed_step(now, t_ap)
+
+    def _speed_step(self, now: float, t_ap: float | None) -> None:
+        """Airspeed commands (``[speed] control``, ArduPilot): engaged only; the autopilot
+        drops the value at every mode change, so a release needs nothing sent."""
+        if self.speed_policy is None or not self.link.profile.speed_command:
+            return
+        engaged = self.engagement.state == "engaged" and self.link.alive()
+        ack = self.link.status.acks.get(DO_CHANGE_SPEED)
+        if ack is not None and ack[0] != 0 and ack[1] != self._speed_refusal_seen:
+            self._speed_refusal_seen = ack[1]
+            self.counters["speed_commands_refused"] += 1
+        v = self.speed_gate.decide(now, engaged, self.airspeed_cmd)
+        if v is not None and t_ap is not None:
+            self.link.change_airspeed(v)
+            self.airspeed_sent.append((t_ap, v))
 
     def _publish(self, t_ap: float) -> None:
         mean, cov = self.tracker.pf.estimate()
@@ -520,7 +559,8 @@ class LiveRun:
             "seed": self.seed,
             "config": str(self.cfg.path) if self.cfg.path else None,
             "config_tables": {
-                k: self.cfg.raw.get(k) for k in ("prior", "tracker", "planner", "companion")
+                k: self.cfg.raw.get(k)
+                for k in ("prior", "tracker", "planner", "speed", "companion")
             },
             "versions": versions(),
             "connect": self.args.connect,
@@ -549,6 +589,12 @@ class LiveRun:
             ),
             "setpoints_sent": len(self.setpoint_times),
             "setpoint_rate_hz": self._setpoint_rate(),
+            "airspeed_commands_sent": len(self.airspeed_sent),
+            "airspeed_commanded_mps": (
+                [min(v for _, v in self.airspeed_sent), max(v for _, v in self.airspeed_sent)]
+                if self.airspeed_sent
+                else None
+            ),
             "plans": len(self.plan_ms),
             "plan_ms_p50": percentile(self.plan_ms, 50),
             "plan_ms_p95": percentile(self.plan_ms, 95),

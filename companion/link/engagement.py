@@ -19,6 +19,7 @@ for a mode. States:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from companion.link.profiles import AutopilotProfile
@@ -121,3 +122,27 @@ class Engagement:
         hold = self.commanding and link_alive and self.profile.is_engaged_mode(custom_mode)
         self._enter(now, "advisory")
         return self.profile.release_mode() if hold else None
+
+
+class SpeedCommandGate:
+    """When to send an airspeed command: only while engaged, when the value changed by at least
+    ``step_mps`` or ``refresh_s`` passed since the last send (a lost command is repeated), and
+    afresh after every (re-)engagement (the autopilot drops it at each mode change)."""
+
+    def __init__(self, step_mps: float = 0.5, refresh_s: float = 5.0) -> None:
+        self.step_mps = step_mps
+        self.refresh_s = refresh_s
+        self._sent: float | None = None
+        self._sent_at = -math.inf
+
+    def decide(self, now: float, engaged: bool, airspeed_mps: float | None) -> float | None:
+        """The airspeed to send now, or None."""
+        if not engaged or airspeed_mps is None or not math.isfinite(airspeed_mps):
+            if not engaged:
+                self._sent = None
+            return None
+        changed = self._sent is None or abs(airspeed_mps - self._sent) >= self.step_mps
+        if changed or now - self._sent_at >= self.refresh_s:
+            self._sent, self._sent_at = airspeed_mps, now
+            return airspeed_mps
+        return None

@@ -215,6 +215,11 @@ class AutopilotLink:
     def set_mode(self, base: int, main: int, sub: int = 0) -> None:
         self.command_long(mavlink.MAV_CMD_DO_SET_MODE, base, main, sub)
 
+    def change_airspeed(self, airspeed_mps: float) -> None:
+        """MAV_CMD_DO_CHANGE_SPEED: airspeed (type 0), throttle unchanged (-1)."""
+        self.command_long(mavlink.MAV_CMD_DO_CHANGE_SPEED, 0.0, airspeed_mps, -1.0)
+        self.status.counters["speed_commands"] += 1
+
     def request_rates(self) -> None:
         interval_us = 1e6 / self.telemetry_hz
         for msg_id in STREAMED.values():

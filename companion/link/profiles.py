@@ -10,6 +10,9 @@ PX4: OFFBOARD is main mode 6 (custom_mode = main << 16 | sub << 24); it needs se
 for > 1 s before the switch and >= 2 Hz during. Fixed-wing attitude offboard takes the quaternion
 and a thrust, so the profile sends a configured cruise thrust. Released to HOLD (AUTO.LOITER:
 main 4, sub 3).
+
+Airspeed (``[speed] control``): ArduPlane takes MAV_CMD_DO_CHANGE_SPEED (speed type 0) in GUIDED
+and drops it at the next mode change; PX4 is left at its cruise thrust.
 """
 
 from __future__ import annotations
@@ -92,6 +95,13 @@ class AutopilotProfile:
                 self.px4_cruise_thrust,
             )
         return Setpoint(ROLL_ONLY_MASK_ARDUPLANE, quaternion_from_euler(roll_rad, 0.0, 0.0), 0.0)
+
+    @property
+    def speed_command(self) -> bool:
+        """Whether the companion may command the airspeed (MAV_CMD_DO_CHANGE_SPEED): ArduPlane
+        holds it in GUIDED. PX4's offboard attitude setpoint carries a thrust, not an airspeed,
+        so a speed law there would need a thrust law of its own (not done)."""
+        return self.name == "ardupilot"
 
     def mode_name(self, custom_mode: int) -> str:
         if self.name == "px4":

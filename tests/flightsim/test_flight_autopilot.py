@@ -210,3 +210,29 @@ def test_guided_reposition_altitude_is_flown(scenario):
     assert sim.vehicle_state().altitude_m == pytest.approx(170.0, abs=1.5)  # still held
     run(sim, 60.0)  # timed out: orbit where it was, same radius and altitude
     assert ap.loiter.radius_m == 120.0 and ap.loiter.altitude_m == 170.0
+
+
+def test_guided_airspeed_command_is_flown_and_cleared_by_a_mode_change(scenario):
+    """DO_CHANGE_SPEED as ArduPlane: GUIDED holds the commanded airspeed (JSBSim flies it), a
+    value outside [airspeed_min, airspeed_max] is refused, and any mode change restores cruise."""
+    sim = Simulation(scenario, "jsbsim", "none")
+    ap = sim.autopilot
+    cruise = ap.params.cruise_airspeed_mps
+    assert ap.set_mode(GUIDED)
+    for bad in (ap.params.airspeed_min_mps - 0.5, ap.params.airspeed_max_mps + 0.5, math.nan):
+        assert ap.set_airspeed(bad) is False
+    assert ap.airspeed_target_mps == cruise
+    assert ap.set_airspeed(cruise + 4.0)
+    for _ in range(20):
+        sim.step(0.0)
+    assert sim.vehicle_state().airspeed_mps == pytest.approx(cruise + 4.0, abs=0.5)
+    assert ap.set_airspeed(ap.params.airspeed_min_mps)
+    for _ in range(25):
+        sim.step(0.0)
+    s = sim.vehicle_state()
+    assert s.airspeed_mps == pytest.approx(ap.params.airspeed_min_mps, abs=0.5)
+    assert abs(s.altitude_m - 150.0) < 5.0
+    assert ap.set_mode(LOITER) and ap.airspeed_target_mps == cruise
+    assert ap.set_mode(GUIDED) and ap.airspeed_target_mps == cruise  # not remembered
+    assert ap.set_airspeed(cruise + 2.0) and ap.set_airspeed(None)
+    assert ap.airspeed_target_mps == cruise

@@ -1,6 +1,6 @@
 """Engage / release state machine for both profiles."""
 
-from companion.link.engagement import Engagement
+from companion.link.engagement import Engagement, SpeedCommandGate
 from companion.link.profiles import ARDUPILOT, PX4
 
 GUIDED, LOITER, FBWA = 15, 12, 5
@@ -80,3 +80,18 @@ def test_accepted_request_is_not_repeated_before_confirmation():
     e = Engagement(ARDUPILOT, engage=True)
     e.update(0.0, True, LOITER)
     assert e.update(1.05, True, LOITER, ack=4).mode_request is not None
+
+
+def test_speed_gate_sends_only_engaged_on_change_refresh_and_reengagement():
+    g = SpeedCommandGate(step_mps=0.5, refresh_s=5.0)
+    assert g.decide(0.0, False, 18.0) is None  # advisory / released: nothing
+    assert g.decide(0.1, True, 18.0) == 18.0
+    assert g.decide(0.2, True, 18.0) is None
+    assert g.decide(0.3, True, 18.4) is None  # below the step
+    assert g.decide(0.4, True, 19.0) == 19.0
+    assert g.decide(0.5, True, None) is None and g.decide(0.6, True, float("nan")) is None
+    assert g.decide(5.3, True, 19.0) is None
+    assert g.decide(5.4, True, 19.0) == 19.0  # repeated in case it was lost
+    assert g.decide(6.0, False, 19.0) is None  # the pilot took over: the autopilot dropped it
+    assert g.decide(6.1, True, 19.0) == 19.0  # re-engaged: sent afresh
+    assert ARDUPILOT.speed_command and not PX4.speed_command

@@ -85,6 +85,18 @@ def test_companion_acquires_and_tracks(sitl, tmp_path):
     assert summary["detections"] >= 5, summary
     assert summary["frames_processed"] >= 400
 
+    # the airspeed law: commands sent (DO_CHANGE_SPEED), none refused, and flown
+    assert summary["airspeed_commands_sent"] >= 2, summary
+    assert summary["counters"].get("speed_commands_refused", 0) == 0
+    lo, hi = summary["airspeed_commanded_mps"]
+    assert 15.0 <= lo < hi <= 24.0
+    flown = [
+        json.loads(x)["aircraft"]["airspeed_mps"]
+        for x in (sim.out / "truth.jsonl").read_text().splitlines()
+        if x.strip()
+    ]
+    assert min(flown) < 20.0 - 1.0 or max(flown) > 20.0 + 1.0, (min(flown), max(flown))
+
     t_truth, target = _truth(sim.out / "truth.jsonl")
     steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
     frames = [s for s in steps if s["kind"] == "frame"]

@@ -182,7 +182,33 @@ def test_protocols_over_udp_and_tcp(sitl) -> None:
             if m.time_boot_ms > t0 + 30000:
                 yaws.append(math.degrees(m.yaw) % 360.0)
         assert np.all(np.abs(np.array(yaws) - 270.0) < 8.0)
+
+        # DO_CHANGE_SPEED (airspeed) in GUIDED: flown; outside AIRSPEED_MIN/MAX FAILED; a ground
+        # speed DENIED; the mode change to LOITER restores the cruise airspeed (16 m/s).
+        speed = mavlink.MAV_CMD_DO_CHANGE_SPEED
+        assert command_long(conn, speed, 0, 40.0, -1).result == mavlink.MAV_RESULT_FAILED
+        assert command_long(conn, speed, 1, 18.0, -1).result == mavlink.MAV_RESULT_DENIED
+        assert command_long(conn, speed, 0, 21.0, -1).result == mavlink.MAV_RESULT_ACCEPTED
+        assert command_long(conn, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, vfr, 250000).result == 0
+
+        def airspeeds(from_ms: int, to_ms: int) -> list[float]:
+            out, t = [], 0
+            while t < to_ms:
+                m = recv(conn, ["ATTITUDE", "VFR_HUD"])
+                if m.get_type() == "ATTITUDE":
+                    t = m.time_boot_ms
+                elif t > from_ms:
+                    out.append(m.airspeed)
+            return out
+
+        t0 = recv(conn, "ATTITUDE").time_boot_ms
+        fast = airspeeds(t0 + 25000, t0 + 30000)
+        assert fast and abs(np.mean(fast) - 21.0) < 0.7
         assert command_long(conn, mavlink.MAV_CMD_DO_SET_MODE, 1, 12).result == 0
+        t0 = recv(conn, "ATTITUDE").time_boot_ms
+        cruise = airspeeds(t0 + 30000, t0 + 35000)
+        print(f"airspeed commanded 21: {np.mean(fast):.1f}; after LOITER {np.mean(cruise):.1f}")
+        assert cruise and abs(np.mean(cruise) - 16.0) < 0.7
         assert command_long(conn, heading, 1, 90.0, 2.0).result == mavlink.MAV_RESULT_FAILED
         reposition = mavlink.MAV_CMD_DO_REPOSITION
         assert command_long(conn, reposition, -1, 0, 0, 0, lat, lon, 0).result == 4  # FAILED
