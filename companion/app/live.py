@@ -459,8 +459,10 @@ class LiveRun:
         if ack is not None and ack[0] != 0 and ack[1] != self._speed_refusal_seen:
             self._speed_refusal_seen = ack[1]
             self.counters["speed_commands_refused"] += 1
+        if t_ap is None:
+            return  # with the setpoints only: the gate counts what it lets through as sent
         v = self.speed_gate.decide(now, engaged, self.airspeed_cmd)
-        if v is not None and t_ap is not None:
+        if v is not None:
             self.link.change_airspeed(v)
             self.airspeed_sent.append((t_ap, v))
 

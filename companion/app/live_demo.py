@@ -179,6 +179,8 @@ def summarise(
                 "reseeds",
                 "filter_recoveries",
                 "frames_no_pose",
+                "airspeed_commands_sent",
+                "airspeed_commanded_mps",
             )
         },
         "config": cfg.raw,

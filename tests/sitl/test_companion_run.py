@@ -24,6 +24,21 @@ def _truth(path: Path) -> tuple[np.ndarray, np.ndarray]:
     return t, np.array([r["target"]["position_ne"] for r in rows])
 
 
+def _speed_commands(tlog: Path) -> set[float]:
+    """The airspeeds of the MAV_CMD_DO_CHANGE_SPEED commands the simulator received."""
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(str(tlog))
+    out = set()
+    try:
+        while (m := conn.recv_match(type="COMMAND_LONG", blocking=False)) is not None:
+            if m.command == mavutil.mavlink.MAV_CMD_DO_CHANGE_SPEED:
+                out.add(round(m.param2, 1))
+    finally:
+        conn.close()
+    return out
+
+
 @pytest.mark.e2e
 def test_companion_acquires_and_tracks(sitl, tmp_path):
     mav_port, video_port = free_port(), free_port(socket.SOCK_STREAM)
@@ -85,6 +100,7 @@ def test_companion_acquires_and_tracks(sitl, tmp_path):
     assert summary["detections"] >= 5, summary
     assert summary["frames_processed"] >= 400
 
+    steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
     # the airspeed law: commands sent (DO_CHANGE_SPEED), none refused, and flown
     assert summary["airspeed_commands_sent"] >= 2, summary
     assert summary["counters"].get("speed_commands_refused", 0) == 0
@@ -96,9 +112,14 @@ def test_companion_acquires_and_tracks(sitl, tmp_path):
         if x.strip()
     ]
     assert min(flown) < 20.0 - 1.0 or max(flown) > 20.0 + 1.0, (min(flown), max(flown))
+    # every value the law chose (each held for a control period, sent at the next setpoint)
+    # reached the autopilot; the first plan may come before the engagement
+    received = _speed_commands(sim.out / "flight.tlog")
+    chosen = {s["airspeed_cmd"] for s in steps if s["kind"] == "plan" and s["airspeed_cmd"]}
+    first = next(s["airspeed_cmd"] for s in steps if s["kind"] == "plan")
+    assert len(chosen) >= 3 and chosen - {first} <= received, (sorted(chosen), sorted(received))
 
     t_truth, target = _truth(sim.out / "truth.jsonl")
-    steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
     frames = [s for s in steps if s["kind"] == "frame"]
     first = next(i for i, s in enumerate(frames) if s["used"] is not None)
     errors = []
