@@ -10,6 +10,13 @@ Metrics per run: the realised cost at step k is the sum of the realised filterin
 the next T steps (Figure 9); ``time_avg_cost`` is its mean over the steps where the window fits;
 ``mean_entropy`` the mean filtering entropy; ``rms_position_error_m`` the RMS distance of the
 filter mean from the truth; ``time_to_first_detection_s``; ``fraction_time_target_in_footprint``.
+Simulation 3 also measures the approach (``approach_metrics``): whether the path curves away from
+the target before it closes in (Figure 7).
+
+Simulation 3's sensor is bearing-only by default (``measurement="azimuth"``, one ground-plane
+angle, see ``tracking.camera_sensor``): the simulator's eq. (18) model decides whether the target
+is seen (footprint, P_miss) and the azimuth of a detection is the true one plus the sensor's
+Gaussian noise, drawn from the run's own seeded stream (``model_azimuth``).
 
 flightsim is imported lazily inside the runners (companion never depends on it otherwise).
 """
@@ -64,12 +71,23 @@ class ExperimentSpec:
     cost_horizon_steps: int
     paired_metric: str | None = None
     predict_proportional: bool = False
+    # the camera sensor's measurement (``tracking.camera_sensor``): "bearing2" (two angles in the
+    # camera frame) or "azimuth" (one ground-plane angle, bearing-only: Simulation 3's reading)
+    measurement: str = "bearing2"
+    # per-run approach metrics (sim3: does the path curve away before it approaches?)
+    approach_metrics: bool = False
 
 
 def paper_specs(
-    n_samples: int = 20, mode: str = "fast", tie_break: str = "intercept"
+    n_samples: int = 20,
+    mode: str = "fast",
+    tie_break: str = "intercept",
+    sim3_measurement: str = "azimuth",
 ) -> dict[str, ExperimentSpec]:
-    """The three experiments with the paper's values (Tables 2, Simulations 2-4)."""
+    """The three experiments with the paper's values (Tables 2, Simulations 2-4). Simulation 3's
+    sensor is bearing-only by default (``sim3_measurement="azimuth"``: eq. (18)'s scalar z~ and
+    the paper's "better triangulation with the bearing-only sensor"); sim2 and sim4 keep the
+    two-angle bearing."""
     common = {"n_u": 5, "n_samples": n_samples, "mode": mode, "tie_break": tie_break}
     sim4_rhc = RhcConfig(n_c=3, horizon_steps=6, dt_s=1.0, **common)
     long = RhcConfig(n_c=2, horizon_steps=4, dt_s=0.5, **common)
@@ -96,6 +114,8 @@ def paper_specs(
             (ControllerSpec("long", "rhc", long), ControllerSpec("short", "rhc", short)),
             4,
             "mean_entropy",
+            measurement=sim3_measurement,
+            approach_metrics=True,
         ),
         "sim4": ExperimentSpec(
             "sim4",
@@ -127,6 +147,8 @@ class RunLog:
     predicted_cost: list[float] = field(default_factory=list)
     predicted_bound: list[float] = field(default_factory=list)
     snapshots: list[dict[str, Any]] = field(default_factory=list)
+    # (north, east, yaw) of the aircraft when step k's control was chosen (not in step_dict)
+    state_before: list[list[float]] = field(default_factory=list)
 
     def step_dict(self, k: int) -> dict[str, Any]:
         return {
@@ -170,6 +192,64 @@ def run_metrics(log: RunLog, horizon: int, dt: float) -> dict[str, float | None]
     }
 
 
+APPROACH_METRICS = (
+    "approach_turn_away_s",
+    "approach_lateral_max_m",
+    "first_pass_miss_m",
+    "first_pass_time_s",
+)
+PASS_END_M = 50.0  # the first pass ends once the aircraft is this much beyond its closest
+
+
+def first_pass_index(log: RunLog) -> int:
+    """The step of the first closest approach: the nearest (horizontal distance to the true
+    target) before the distance first grows ``PASS_END_M`` beyond its running minimum (the whole
+    run's nearest if it never does)."""
+    d = np.linalg.norm(np.asarray(log.uav_ne, float) - np.asarray(log.target_ne, float), axis=1)
+    k_min = 0
+    for k in range(len(d)):
+        if d[k] < d[k_min]:
+            k_min = k
+        elif d[k] > d[k_min] + PASS_END_M:
+            break
+    return k_min
+
+
+def approach_metrics(log: RunLog, dt: float) -> dict[str, float | None]:
+    """How the aircraft approached the target, up to the first closest approach (Figure 7's
+    "curves away from the target ... and then approaches it"):
+
+    - ``approach_turn_away_s``: time spent turning away from the side the true target is on
+      (``u`` of the opposite sign to ``sin(azimuth to target - heading)``; pursuit gives 0);
+    - ``approach_lateral_max_m``: the largest distance of the aircraft from its initial line of
+      sight to the target (the line from its first logged position through the target's first
+      position; a straight approach gives ~0);
+    - ``first_pass_miss_m`` and ``first_pass_time_s``: the distance and time of that approach.
+    """
+    if not log.state_before:
+        return dict.fromkeys(APPROACH_METRICS)
+    k1 = first_pass_index(log)
+    sb = np.asarray(log.state_before[: k1 + 1], float)
+    tgt = np.asarray(log.target_ne[: k1 + 1], float)
+    u = np.asarray(log.u[: k1 + 1], float)
+    az = np.arctan2(tgt[:, 1] - sb[:, 1], tgt[:, 0] - sb[:, 0])
+    side = np.sign(np.sin(az - sb[:, 2]))  # +1: the target is to the right
+    away = (np.abs(u) > 1e-9) & (np.sign(u) == -side) & (side != 0)
+    p = np.asarray(log.uav_ne[: k1 + 1], float)
+    o = np.asarray(log.uav_ne[0], float)
+    los = np.asarray(log.target_ne[0], float) - o
+    los /= max(float(np.linalg.norm(los)), 1e-12)
+    rel = p - o
+    lateral = np.abs(rel[:, 0] * los[1] - rel[:, 1] * los[0])
+    miss = float(np.linalg.norm(p[-1] - tgt[-1]))
+    return {
+        "approach_turn_away_s": float(np.count_nonzero(away) * dt),
+        "approach_lateral_max_m": float(lateral.max()),
+        "first_pass_miss_m": miss,
+        "first_pass_time_s": float(log.time_s[k1]),
+    }
+
+
 def _scenario_for(name: str, fidelity: str, duration_s: float | None) -> Any:
     from flightsim.scenario import load_scenario, scenario_from_dict
 
@@ -206,9 +286,12 @@ def _motion_for(scenario: Any, sim: Any) -> Any:
 
 
 class _FullFidelityDetector:
-    """Rendered frames -> colour classifier -> the highest-scoring bearing (or None)."""
+    """Rendered frames -> colour classifier -> the highest-scoring bearing (or None); with
+    ``measurement="azimuth"`` the ground-plane azimuth (1,) of that blob's centroid, its pixel
+    ray meeting the flat ground."""
 
-    def __init__(self, sim: Any) -> None:
+    def __init__(self, sim: Any, measurement: str = "bearing2") -> None:
+        self.measurement = measurement
         from camera.classify import ColourClassifier
 
         target = getattr(sim.renderer, "target", None)
@@ -223,7 +306,28 @@ class _FullFidelityDetector:
         )
         if not dets:
             return None
-        return np.asarray(max(dets, key=lambda d: d.score).bearing, float)
+        best = max(dets, key=lambda d: d.score)
+        if self.measurement != "azimuth":
+            return np.asarray(best.bearing, float)
+        ground, ok = self.camera.back_project(frame.pose, np.asarray(best.centroid_px)[None, :])
+        if not ok[0]:
+            return None
+        c = frame.pose.position_ned
+        return np.array([math.atan2(ground[0, 1] - c[1], ground[0, 0] - c[0])])
+
+
+def model_azimuth(
+    sensor: CameraSensor, pose: Any, target_ne: np.ndarray, normal: float
+) -> np.ndarray:
+    """The azimuth observation (1,) of a detection the simulator's eq. (18) model made (its
+    footprint test and P_miss draw decided that the target was seen): the true ground-plane
+    azimuth from the camera pose to the target plus ``sigma * normal`` (a standard normal draw),
+    wrapped into (-pi, pi], i.e. the azimuth sensor model's own draw given a detection."""
+    from companion.tracking.camera_sensor import wrap_angle
+
+    c = pose.position_ned
+    az = math.atan2(float(target_ne[1] - c[1]), float(target_ne[0] - c[0]))
+    return wrap_angle(np.array([az + sensor.sigma * normal]))
 
 
 def run_one(
@@ -249,12 +353,17 @@ def run_one(
     sim.reset(seed)
     if not sim.autopilot.set_mode(GUIDED):
         raise UserError("the simulator refused GUIDED mode")
-    detector = _FullFidelityDetector(sim) if fidelity == "full" else None
+    detector = _FullFidelityDetector(sim, spec.measurement) if fidelity == "full" else None
     ss = np.random.SeedSequence([seed, 7919])
-    pf_ss, plan_ss, prior_ss = ss.spawn(3)
+    # spawning a 4th child leaves the first three as they were with spawn(3)
+    pf_ss, plan_ss, prior_ss, obs_ss = ss.spawn(4)
+    obs_rng = np.random.default_rng(obs_ss)  # azimuth noise of the truth's detections
     motion = _motion_for(scenario, sim)
     sensor = CameraSensor(
-        scenario.camera, scenario.sensor.p_miss, scenario.sensor.bearing_sigma_rad
+        scenario.camera,
+        scenario.sensor.p_miss,
+        scenario.sensor.bearing_sigma_rad,
+        measurement=spec.measurement,
     )
     half = np.asarray(spec.prior_half_extent_m, float)
     prior_rng = np.random.default_rng(prior_ss)
@@ -293,6 +402,7 @@ def run_one(
             float(vs.airspeed_mps),
             float(vs.altitude_m),
         )
+        log.state_before.append([state.north_m, state.east_m, state.yaw])
         ps = pf.particles
         pred_cost, pred_bound = math.nan, math.nan
         plan = None
@@ -337,6 +447,13 @@ def run_one(
             pose = frame.pose
             if detector is not None:
                 z = detector(frame)
+            elif spec.measurement == "azimuth":
+                # detected or not from the simulator's eq. (18) draw (footprint, P_miss); the
+                # azimuth noise from the run's own seeded stream, one draw per frame, seen or not
+                normal = float(obs_rng.standard_normal())
+                if frame.detections:
+                    target_ne = sim.target_truth(frame.time_s).position_ne
+                    z = model_azimuth(sensor, pose, target_ne, normal)
             elif frame.detections:
                 z = np.asarray(frame.detections[0], float)
             pf.update(sensor.at(pose), z)
@@ -352,7 +469,10 @@ def run_one(
         log.predicted_cost.append(pred_cost)
         log.predicted_bound.append(pred_bound)
         k += 1
-    return log, run_metrics(log, spec.cost_horizon_steps, dt)
+    metrics = run_metrics(log, spec.cost_horizon_steps, dt)
+    if spec.approach_metrics:
+        metrics.update(approach_metrics(log, dt))
+    return log, metrics
 
 
 def _proportional_sequence(
@@ -435,7 +555,8 @@ def run_experiment(
                     on_step({"controller": ctrl.name, "seed": seed, "step": k, **log.step_dict(k)})
             per_seed.append({"seed": seed, **metrics})
             runs.append(log)
-        summary = {m: _mean_or_none([r[m] for r in per_seed]) for m in METRICS}
+        names = METRICS + (APPROACH_METRICS if spec.approach_metrics else ())
+        summary = {m: _mean_or_none([r[m] for r in per_seed]) for m in names}
         summary["seeds_without_detection"] = sum(
             r["time_to_first_detection_s"] is None for r in per_seed
         )
@@ -450,7 +571,17 @@ def run_experiment(
         paired = {"metric": spec.paired_metric, "a": a, "b": b, **paired_difference(va, vb)}
         mb = float(np.mean(vb))
         paired["ratio_a_over_b"] = float(np.mean(va)) / mb if mb else None
-    return {"controllers": controllers, "paired": paired}, logs
+    out: dict[str, Any] = {"controllers": controllers, "paired": paired}
+    if spec.approach_metrics and paired is not None:
+        a, b = paired["a"], paired["b"]
+        out["paired_approach"] = {
+            m: paired_difference(
+                [r[m] for r in controllers[a]["per_seed"]],
+                [r[m] for r in controllers[b]["per_seed"]],
+            )
+            for m in APPROACH_METRICS
+        }
+    return out, logs
 
 
 def _plt() -> Any:
@@ -507,12 +638,24 @@ def plot_experiment(
     """Figures 6 (sim2), 7 (sim3), 8-9 (sim4) from the first seed (and all seeds' entropy)."""
     plt = _plt()
     if spec.name == "sim3":
-        fig, (a1, a2) = plt.subplots(1, 2, figsize=(12, 5))
+        fig, (a1, a3, a2) = plt.subplots(1, 3, figsize=(18, 5.5))
         colours = {"long": "tab:blue", "short": "tab:orange"}
         for name, runs in logs.items():
             log = runs[0]
             p = np.asarray(log.uav_ne)
             a1.plot(p[:, 1], p[:, 0], color=colours.get(name), label=f"UAV, {name} horizon")
+            for i, r in enumerate(runs):  # every seed's approach, relative to the target
+                k1 = first_pass_index(r)
+                q = np.asarray(r.uav_ne[: k1 + 1]) - np.asarray(r.target_ne[k1])
+                a3.plot(
+                    q[:, 1],
+                    q[:, 0],
+                    color=colours.get(name),
+                    lw=0.8,
+                    alpha=0.6,
+                    label=f"{name} horizon" if i == 0 else None,
+                )
+                a3.plot(q[-1, 1], q[-1, 0], "o", color=colours.get(name), ms=3)
             h = np.asarray([r.entropy for r in runs])
             t = np.asarray(log.time_s)
             a2.plot(t, h.mean(axis=0), color=colours.get(name), lw=2, label=f"{name} (mean)")
@@ -524,7 +667,18 @@ def plot_experiment(
         a1.set_xlabel("east (m)")
         a1.set_ylabel("north (m)")
         a1.legend(fontsize=8)
-        a1.set_title("Simulation 3: paths (first seed)")
+        a1.set_title(f"Simulation 3: paths (first seed), {spec.measurement} sensor")
+        a3.plot(0.0, 0.0, "r*", ms=12, label="target at the closest approach")
+        a3.set_aspect("equal", adjustable="datalim")
+        a3.set_xlabel("east of target (m)")
+        a3.set_ylabel("north of target (m)")
+        a3.legend(fontsize=8)
+        a3.grid(alpha=0.3)
+        ctl = result["controllers"]
+        turn = ", ".join(
+            f"{n} {ctl[n].get('approach_turn_away_s') or 0.0:.1f} s" for n in logs if n in ctl
+        )
+        a3.set_title(f"approaches to the first closest pass (all seeds)\nturning away: {turn}")
         a2.set_xlabel("time (s)")
         a2.set_ylabel("filtering entropy (nat)")
         a2.grid(alpha=0.3)
@@ -597,7 +751,8 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
     if args.duration_s is not None and not args.duration_s > 0:
         raise UserError(f"--duration-s: must be > 0, got {args.duration_s}")
     fidelity = getattr(args, "fidelity", "paper")
-    spec = paper_specs(args.samples, args.mode, args.tie_break)[name]
+    sensor = getattr(args, "sensor", "azimuth")  # sim3's option; sim2/sim4 keep bearing2
+    spec = paper_specs(args.samples, args.mode, args.tie_break, sensor)[name]
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     log_fh = None
     if args.out is not None:
@@ -644,6 +799,7 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
                 "tie_break": args.tie_break,
                 "duration_s": args.duration_s,
                 "prior": args.prior,
+                "measurement": spec.measurement,
                 "controllers": [
                     {
                         "name": c.name,
@@ -695,6 +851,14 @@ def _register(name: str, help_text: str) -> Any:
             )
         else:
             p.set_defaults(prior="box")
+            p.add_argument(
+                "--sensor",
+                choices=("azimuth", "bearing2"),
+                default="azimuth",
+                help="camera measurement: azimuth (one ground-plane angle, bearing-only: eq. "
+                "(18)'s scalar, the default) or bearing2 (two angles in the camera frame, as "
+                "sim2/sim4)",
+            )
         if name == "sim4":
             p.add_argument(
                 "--fidelity",
@@ -720,6 +884,8 @@ def _strip_per_seed(result: dict[str, Any]) -> dict[str, Any]:
     out = {"controllers": {}, "paired": result["paired"]}
     for k, v in result["controllers"].items():
         out["controllers"][k] = {m: x for m, x in v.items() if m != "per_seed"}
+    if "paired_approach" in result:
+        out["paired_approach"] = result["paired_approach"]
     return out
 
 

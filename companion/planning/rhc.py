@@ -416,7 +416,7 @@ class RecedingHorizonPlanner:
         c, t = controls.shape
         s_n = n_samples
         uniforms = rng.random((t, s_n, N_UNIFORMS))
-        normals = rng.standard_normal((t, s_n, 2))
+        normals = rng.standard_normal((t, s_n, self.sensor.obs_dim))  # angles per observation
         radius = motion.radius(dt)
         ent = np.zeros((c, s_n, t))
         det = np.zeros((c, s_n), bool)

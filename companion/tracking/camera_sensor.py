@@ -1,13 +1,25 @@
 """The camera sensor of eq. (18): footprint-limited detection with a noisy bearing.
 
 A target inside the footprint ``F(y)`` of the camera at pose ``y`` is missed with probability
-``P_miss`` and otherwise measured as a bearing (two angles in the camera frame, the
-``camera.geometry`` convention) with isotropic Gaussian noise ``sigma``; outside it is never seen.
-Observations are ``None`` (looked, saw nothing) or an array (2,) of bearing angles in radians.
+``P_miss`` and otherwise measured as a bearing with Gaussian noise ``sigma``; outside it is never
+seen. Two measurements (``measurement=``):
+
+- ``"bearing2"`` (default): two angles in the camera frame (the ``camera.geometry`` convention),
+  isotropic noise. At a known altitude one look fixes the ground position.
+- ``"azimuth"``: one angle, the ground-plane azimuth from the aircraft to the target,
+  ``atan2(east_t - east_a, north_t - north_a)`` in (-pi, pi] (from north, clockwise), the scalar
+  ``z~ in R`` of eq. (18), a bearing-only sensor: one look fixes a line, not a point, and the
+  position is triangulated from looks at different azimuths. The Gaussian is taken on the wrapped
+  difference ``wrap(z - azimuth(x))`` (the mass beyond +-pi of a 2.5 deg sigma is nil, so the
+  wrapped density is the plain normal one); sampled azimuths are wrapped into (-pi, pi].
+
+Observations are ``None`` (looked, saw nothing) or an array (``obs_dim``,) of angles in radians
+(2 for ``bearing2``, 1 for ``azimuth``); batched forms use (B, ``obs_dim``) with NaN rows empty.
 
 Extensions (all off by default, giving eq. (18) exactly):
 - ``false_alarm_prob``: per looked-at frame, when the target is not detected, a clutter detection
-  appears with this probability, uniform over the image's bearing rectangle;
+  appears with this probability, uniform over the image's bearing rectangle (``azimuth``: uniform
+  over the circle, density 1 / 2 pi);
 - ``attitude_sigma_rad``: attitude uncertainty, which adds to the bearing noise in quadrature
   (a small rotation error moves the bearing of a ground point by about the same angle);
 - ``detection_range_m = (r_full, r_zero)``: a resolution-dependent probability of detection (the
@@ -32,12 +44,18 @@ import numpy as np
 from camera.geometry import CameraModel, Pose
 
 N_UNIFORMS = 5  # per sampled observation: particle, miss, false alarm, 2 clutter angles
+MEASUREMENTS = ("bearing2", "azimuth")
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Angles wrapped into (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(a, float), 2.0 * np.pi)
 
 
 @dataclass(frozen=True)
 class Prediction:
     """What the camera at one pose would see of each particle: ``inside`` F(y) (N,), the
-    noise-free bearing (N, 2) and the probability of missing it when inside."""
+    noise-free bearing (N, obs_dim) and the probability of missing it when inside."""
 
     inside: np.ndarray
     bearing: np.ndarray
@@ -55,7 +73,10 @@ class CameraSensor:
         false_alarm_prob: float = 0.0,
         attitude_sigma_rad: float = 0.0,
         detection_range_m: tuple[float, float] | None = None,
+        measurement: str = "bearing2",
     ) -> None:
+        if measurement not in MEASUREMENTS:
+            raise ValueError(f"measurement must be one of {MEASUREMENTS}, got {measurement!r}")
         if not 0.0 <= p_miss < 1.0:
             raise ValueError(f"p_miss must be in [0, 1), got {p_miss}")
         if not sigma_rad > 0.0:
@@ -70,6 +91,8 @@ class CameraSensor:
                 )
             detection_range_m = (r_full, r_zero)
         self.detection_range_m = detection_range_m
+        self.measurement = measurement
+        self.obs_dim = 1 if measurement == "azimuth" else 2  # angles per observation
         self.camera = camera
         self.p_miss = float(p_miss)
         self.false_alarm_prob = float(false_alarm_prob)
@@ -82,6 +105,8 @@ class CameraSensor:
             [math.atan((camera.width - 0.5 - cx) / fx), math.atan((camera.height - 0.5 - cy) / fy)]
         )
         self.clutter_log_density = -float(np.log(np.prod(self.bearing_hi - self.bearing_lo)))
+        if measurement == "azimuth":
+            self.clutter_log_density = -math.log(2.0 * math.pi)
 
     def at(self, pose: Pose) -> PosedCameraSensor:
         """The sensor model with the camera at ``pose``."""
@@ -96,11 +121,15 @@ class PosedCameraSensor:
         self.pose = pose
 
     def predict(self, positions: np.ndarray) -> Prediction:
-        """Footprint membership and noise-free bearings of ground positions (N, 2)."""
+        """Footprint membership and noise-free bearings (N, obs_dim) of ground positions (N, 2)."""
         p = np.asarray(positions, float).reshape(-1, 2)
         cam = self.sensor.camera
         inside = cam.in_footprint(self.pose, p)
-        bearing, _ = cam.predicted_bearing(self.pose, p)
+        if self.sensor.measurement == "azimuth":
+            c = self.pose.position_ned
+            bearing = np.arctan2(p[:, 1] - c[1], p[:, 0] - c[0])[:, None]
+        else:
+            bearing, _ = cam.predicted_bearing(self.pose, p)
         return Prediction(inside, bearing, self.miss_probability(p))
 
     def miss_probability(self, positions: np.ndarray) -> np.ndarray | float:
@@ -115,10 +144,11 @@ class PosedCameraSensor:
         return 1.0 - (1.0 - s.p_miss) * ramp
 
     def log_likelihood_many(self, pred: Prediction, zs: np.ndarray) -> np.ndarray:
-        """log p(z | x) (B, N) for B observations ``zs`` (B, 2) (a NaN row = empty observation)
-        at the particles described by ``pred``."""
+        """log p(z | x) (B, N) for B observations ``zs`` (B, obs_dim) (a NaN row = empty
+        observation) at the particles described by ``pred``."""
         s = self.sensor
-        zs = np.asarray(zs, float).reshape(-1, 2)
+        dim = s.obs_dim
+        zs = np.asarray(zs, float).reshape(-1, dim)
         empty = np.isnan(zs[:, 0])
         pfa = s.false_alarm_prob
         out = np.empty((len(zs), len(pred.inside)))
@@ -129,8 +159,11 @@ class PosedCameraSensor:
             out[empty] = np.where(pred.inside, log_empty_in, math.log1p(-pfa))[None, :]
             if np.any(~empty):
                 d = zs[~empty, None, :] - pred.bearing[None, :, :]
+                if s.measurement == "azimuth":
+                    d = wrap_angle(d)
                 r2 = np.einsum("bnk,bnk->bn", d, d)
-                log_gauss = -0.5 * r2 / s.sigma**2 - math.log(2.0 * math.pi * s.sigma**2)
+                log_norm = 0.5 * dim * math.log(2.0 * math.pi * s.sigma**2)  # dim 2: exact
+                log_gauss = -0.5 * r2 / s.sigma**2 - log_norm
                 log_det = log_hit + log_gauss
                 if pfa > 0.0:
                     log_fa = math.log(pfa) + s.clutter_log_density
@@ -142,14 +175,16 @@ class PosedCameraSensor:
 
     def log_likelihood(self, z: np.ndarray | None, positions: np.ndarray) -> np.ndarray:
         """log p(z | x) (N,) of one observation (``None`` = looked, saw nothing)."""
-        zs = np.full((1, 2), np.nan) if z is None else np.asarray(z, float).reshape(1, 2)
+        dim = self.sensor.obs_dim
+        zs = np.full((1, dim), np.nan) if z is None else np.asarray(z, float).reshape(1, dim)
         return self.log_likelihood_many(self.predict(positions), zs)[0]
 
     def sample_many(
         self, pred: Prediction, weights: np.ndarray, uniforms: np.ndarray, normals: np.ndarray
     ) -> np.ndarray:
-        """Draw B observations from eq. (11) (B, 2) (NaN rows = empty) given particle weights
-        (B, N) (rows normalised), ``uniforms`` (B, 5) in [0, 1) and ``normals`` (B, 2).
+        """Draw B observations from eq. (11) (B, obs_dim) (NaN rows = empty) given particle
+        weights (B, N) (rows normalised), ``uniforms`` (B, 5) in [0, 1) and ``normals``
+        (B, obs_dim) (``azimuth``: the draw is wrapped into (-pi, pi]).
 
         The draws are a deterministic function of the random numbers, so the planner can share
         them across candidates (common random numbers): the particle is picked by inverting the
@@ -164,10 +199,16 @@ class PosedCameraSensor:
         idx = np.minimum((cdf < target[:, None]).sum(axis=1), w.shape[1] - 1)
         pm = np.broadcast_to(pred.p_miss, pred.inside.shape)
         detected = pred.inside[idx] & (u[:, 1] >= pm[idx])
-        z = np.full((len(w), 2), np.nan)
-        z[detected] = pred.bearing[idx[detected]] + s.sigma * np.asarray(normals)[detected]
+        dim = s.obs_dim
+        z = np.full((len(w), dim), np.nan)
+        noise = np.asarray(normals, float).reshape(len(w), dim)
+        z[detected] = pred.bearing[idx[detected]] + s.sigma * noise[detected]
         clutter = ~detected & (u[:, 2] < s.false_alarm_prob)
-        if np.any(clutter):
+        if s.measurement == "azimuth":
+            z[detected] = wrap_angle(z[detected])
+            if np.any(clutter):
+                z[clutter, 0] = math.pi - 2.0 * math.pi * u[clutter, 3]  # uniform on (-pi, pi]
+        elif np.any(clutter):
             lo, hi = s.bearing_lo, s.bearing_hi
             z[clutter] = lo + u[clutter, 3:5] * (hi - lo)
         return z
@@ -181,6 +222,6 @@ class PosedCameraSensor:
             self.predict(positions),
             w / w.sum(),
             rng.random((1, N_UNIFORMS)),
-            rng.standard_normal((1, 2)),
+            rng.standard_normal((1, self.sensor.obs_dim)),
         )[0]
         return None if np.isnan(z[0]) else z
