@@ -8,8 +8,12 @@ import sys
 import numpy as np
 import pytest
 
+from companion.app import sim_experiments
 from companion.app.sim_experiments import (
+    APPROACH_METRICS,
     RunLog,
+    approach_metrics,
+    first_pass_index,
     paired_difference,
     paper_specs,
     realised_costs,
@@ -53,6 +57,8 @@ def test_run_metrics_from_log():
 
 def test_sim3_run_is_seeded_and_consistent():
     spec = paper_specs(n_samples=3)["sim3"]
+    assert spec.measurement == "azimuth"  # the bearing-only reading of eq. (18)
+    assert {paper_specs()[n].measurement for n in ("sim2", "sim4")} == {"bearing2"}
     log_a, m_a = run_one(spec, spec.controllers[0], 5, n_particles=80, duration_s=3.0)
     log_b, m_b = run_one(spec, spec.controllers[0], 5, n_particles=80, duration_s=3.0)
     assert m_a == m_b and log_a.u == log_b.u  # same seed, same result
@@ -63,6 +69,88 @@ def test_sim3_run_is_seeded_and_consistent():
     p = np.asarray(log_a.uav_ne)
     assert np.linalg.norm(p[-1] - p[0]) == pytest.approx(20.0 * 2.5, rel=0.1)
     assert all(np.isfinite(log_a.entropy))
+    assert set(APPROACH_METRICS) <= set(m_a)
+
+
+def test_sim3_azimuth_observations_follow_the_sensor_model(monkeypatch):
+    """The truth's observations in a sim3 run: one per detected frame, the ground-plane azimuth
+    from the frame's pose to the true target within the sensor's noise; seeded."""
+    calls = []
+    real = sim_experiments.model_azimuth
+
+    def spy(sensor, pose, target_ne, normal):
+        z = real(sensor, pose, target_ne, normal)
+        c = pose.position_ned
+        truth = math.atan2(target_ne[1] - c[1], target_ne[0] - c[0])
+        calls.append((float(z[0]), truth, normal, sensor.sigma))
+        return z
+
+    monkeypatch.setattr(sim_experiments, "model_azimuth", spy)
+    spec = paper_specs(n_samples=3)["sim3"]
+    log, m = run_one(spec, spec.controllers[1], 2, n_particles=80, duration_s=16.0)
+    assert m["time_to_first_detection_s"] is not None
+    assert len(calls) == sum(log.detected) >= 1
+    for z, truth, normal, sigma in calls:
+        assert -math.pi < z <= math.pi
+        resid = (z - truth + math.pi) % (2 * math.pi) - math.pi
+        assert resid == pytest.approx(sigma * normal, abs=1e-12)
+        assert sigma == pytest.approx(math.radians(2.5))
+    calls.clear()
+    log_b, m_b = run_one(spec, spec.controllers[1], 2, n_particles=80, duration_s=16.0)
+    assert m_b == m and log_b.u == log.u
+
+
+def _log_from_path(path, target, u, dt=0.5):
+    """A RunLog of positions after each step; the state before step k is the position after step
+    k - 1 (the start for k = 0) with the heading of the segment that follows."""
+    p = np.asarray(path, float)
+    start = 2 * p[0] - p[1]
+    before = np.vstack([start, p[:-1]])
+    seg = p - before
+    yaw = np.arctan2(seg[:, 1], seg[:, 0])
+    n = len(p)
+    return RunLog(
+        time_s=[dt * (k + 1) for k in range(n)],
+        uav_ne=p.tolist(),
+        target_ne=[list(target)] * n,
+        u=list(u),
+        state_before=np.column_stack([before, yaw]).tolist(),
+    )
+
+
+def test_approach_metrics_straight_pursuit_against_curving_away():
+    dt = 0.5
+    north = np.arange(-240.0, 81.0, 10.0)  # straight at the target, then 80 m past it
+    straight = _log_from_path(
+        np.column_stack([north, np.zeros_like(north)]), (0.0, 0.0), [0.0] * len(north)
+    )
+    assert first_pass_index(straight) == int(np.argmin(np.abs(north)))
+    m = approach_metrics(straight, dt)
+    assert m["approach_turn_away_s"] == 0.0
+    assert m["approach_lateral_max_m"] == pytest.approx(0.0, abs=1e-9)
+    assert m["first_pass_miss_m"] == pytest.approx(0.0) and m["first_pass_time_s"] == pytest.approx(
+        dt * (first_pass_index(straight) + 1)
+    )
+    # out to the east and back in: steps 1-3 turn right while the target is already left of the
+    # heading (away), steps 6-8 turn left toward it
+    east = [0.0, 5.0, 15.0, 30.0, 45.0, 55.0, 60.0, 58.0, 50.0, 38.0, 24.0, 10.0, 2.0, 0.0, -2.0]
+    n = np.linspace(-240.0, 40.0, len(east))
+    u = [0.0, 0.2, 0.2, 0.2, 0.0, 0.0, -0.2, -0.2, -0.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    curve = _log_from_path(np.column_stack([n, east]), (0.0, 0.0), u)
+    k1 = first_pass_index(curve)
+    assert abs(n[k1]) < 25.0
+    mc = approach_metrics(curve, dt)
+    assert mc["approach_turn_away_s"] == pytest.approx(3 * dt)
+    assert mc["approach_lateral_max_m"] > 50.0
+    assert approach_metrics(RunLog(), dt) == dict.fromkeys(APPROACH_METRICS)
+    # the pass ends when the aircraft is 50 m beyond its nearest: a second, nearer pass later
+    # does not count
+    back = _log_from_path(
+        [[-100.0, 30.0], [-50.0, 30.0], [0.0, 30.0], [50.0, 30.0], [100.0, 30.0], [0.0, 5.0]],
+        (0.0, 0.0),
+        [0.0] * 6,
+    )
+    assert first_pass_index(back) == 2
 
 
 def test_cli_sim4_writes_json_plot_and_run_directory(tmp_path, capsys):
@@ -118,6 +206,27 @@ def test_cli_sim4_writes_json_plot_and_run_directory(tmp_path, capsys):
     lines = (out / "steps.jsonl").read_text().splitlines()
     assert len(lines) == 2 * 2 * 8
     assert json.loads(capsys.readouterr().out)["paired"]["metric"] == "time_avg_cost"
+
+
+def test_cli_sim3_sensor_option_and_approach_json(tmp_path):
+    js, out = tmp_path / "r.json", tmp_path / "run"
+    argv = ["experiment", "sim3", "--seeds", "2", "--particles", "40", "--samples", "2"]
+    argv += ["--duration-s", "2", "--sensor", "bearing2", "--json", str(js), "--out", str(out)]
+    assert main(argv) == 0
+    res = json.loads(js.read_text())
+    assert set(res["paired_approach"]) == set(APPROACH_METRICS)
+    for c in res["controllers"].values():
+        assert all(k in c for k in APPROACH_METRICS)
+        assert all(k in r for r in c["per_seed"] for k in APPROACH_METRICS)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["measurement"] == "bearing2"
+    r = subprocess.run(
+        [sys.executable, "-m", "companion", "experiment", "sim4", "--sensor", "azimuth"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert r.returncode == 2 and "--sensor" in r.stderr  # sim2/sim4 keep the two-angle sensor
 
 
 @pytest.mark.parametrize(

@@ -135,3 +135,155 @@ def test_detection_range_lowers_detection_with_slant_range_in_sampler_and_likeli
 def test_detection_range_is_validated():
     with pytest.raises(ValueError, match="detection_range_m"):
         CameraSensor(CAM, detection_range_m=(300.0, 200.0))
+
+
+# -- the azimuth-only (bearing-only) measurement: one ground-plane angle ------------------------
+
+SIGMA = math.radians(2.5)
+
+
+def _azimuth_sensor(pose=LEVEL, **kw):
+    return CameraSensor(CAM, measurement="azimuth", **kw).at(pose)
+
+
+@pytest.mark.parametrize("pfa", [0.0, 0.2])
+def test_azimuth_sampler_empty_frequency_matches_likelihood(pfa):
+    sensor = _azimuth_sensor(p_miss=0.1, false_alarm_prob=pfa)
+    rng = np.random.default_rng(11)
+    inside_pt = np.array([[5.0, -3.0]])
+    outside_pt = np.array([[200.0, 0.0]])
+    assert sensor.predict(inside_pt).inside[0] and not sensor.predict(outside_pt).inside[0]
+    n = 4000
+    for pts in (inside_pt, outside_pt):
+        z = [sensor.sample(pts, np.ones(1), rng) for _ in range(n)]
+        assert all(v.shape == (1,) for v in z if v is not None)
+        empties = sum(v is None for v in z)
+        p_empty = math.exp(sensor.log_likelihood(None, pts)[0])
+        assert _binom_ok(empties, n, p_empty)
+    assert math.exp(sensor.log_likelihood(None, inside_pt)[0]) == pytest.approx(0.1 * (1 - pfa))
+    assert math.exp(sensor.log_likelihood(None, outside_pt)[0]) == pytest.approx(1 - pfa)
+
+
+def test_azimuth_is_the_ground_plane_angle_with_gaussian_noise():
+    # banked and yawed: the azimuth is the ground-plane angle from the aircraft, attitude-free
+    pose = Pose(np.array([10.0, -4.0, -150.0]), 0.15, 0.0, 0.6)
+    sensor = _azimuth_sensor(pose, p_miss=0.1)
+    pts = np.array([[10.0 + 8.0, -4.0 + 8.0], [10.0, -4.0 + 12.0], [10.0 - 10.0, -4.0]])
+    pred = sensor.predict(pts)
+    assert pred.bearing.shape == (3, 1)
+    assert pred.bearing[:, 0] == pytest.approx([math.pi / 4, math.pi / 2, math.pi])
+    rng = np.random.default_rng(12)
+    pt = pts[:1]
+    assert sensor.predict(pt).inside[0]
+    zs = np.array([z for z in (sensor.sample(pt, np.ones(1), rng) for _ in range(3000)) if z])
+    assert _binom_ok(len(zs), 3000, 0.9)
+    assert zs.mean() == pytest.approx(math.pi / 4, abs=4 * SIGMA / math.sqrt(len(zs)))
+    assert zs.std() == pytest.approx(SIGMA, rel=0.1)
+    # density (1 - P_miss) N(z; azimuth, sigma^2) of ONE angle inside, 0 outside
+    far = np.array([[300.0, 0.0]])
+    ll = sensor.log_likelihood(np.array([math.pi / 4]), np.vstack([pt, far]))
+    assert math.exp(ll[0]) == pytest.approx(0.9 / (math.sqrt(2 * math.pi) * SIGMA))
+    assert ll[1] == -np.inf
+    z_off = np.array([math.pi / 4 + 2 * SIGMA])
+    assert sensor.log_likelihood(z_off, pt)[0] - ll[0] == pytest.approx(-2.0)
+
+
+def test_azimuth_wraps_around_plus_minus_pi():
+    """A target due south of the aircraft: its azimuth is +-pi, draws fall on both sides of the
+    cut and stay in (-pi, pi]; the likelihood uses the wrapped difference (no 2 pi jump)."""
+    sensor = _azimuth_sensor(p_miss=0.0)
+    pt = np.array([[-10.0, 0.0]])  # due south, inside the footprint of the level camera
+    assert sensor.predict(pt).inside[0]
+    assert abs(sensor.predict(pt).bearing[0, 0]) == pytest.approx(math.pi)
+    rng = np.random.default_rng(13)
+    zs = np.array([sensor.sample(pt, np.ones(1), rng)[0] for _ in range(4000)])
+    assert np.all((zs > -math.pi) & (zs <= math.pi))
+    assert 0.4 < np.mean(zs > 0) < 0.6  # both sides of the cut
+    resid = np.mod(zs, 2 * math.pi) - math.pi  # the draws' offsets from pi
+    assert np.std(resid) == pytest.approx(SIGMA, rel=0.1)  # not ~pi: wrapped, not jumped
+    eps = 0.01
+    a = sensor.log_likelihood(np.array([math.pi - eps]), pt)[0]
+    b = sensor.log_likelihood(np.array([-math.pi + eps]), pt)[0]
+    peak = sensor.log_likelihood(np.array([math.pi]), pt)[0]
+    assert a == pytest.approx(b) and a - peak == pytest.approx(-0.5 * (eps / SIGMA) ** 2)
+    assert np.isfinite(a) and a > math.log(0.1)
+    # a particle just west of south and one just east: z = +pi - eps is near the first only
+    pair = np.array([[-100.0, -0.5], [-100.0, 0.5]])  # azimuths ~ -pi + 0.005, ~pi - 0.005
+    wide = CameraSensor(
+        CameraModel(640, 480, hfov_rad=math.radians(120.0)), measurement="azimuth"
+    ).at(LEVEL)
+    ll = wide.log_likelihood(np.array([-math.pi + 0.005]), pair)
+    assert ll[0] > ll[1] > ll[0] - 0.5  # 0.01 rad apart across the cut: nearly equal, finite
+
+
+def test_azimuth_batched_likelihood_and_sampler_shapes():
+    posed = _azimuth_sensor(
+        Pose(np.array([3.0, 4.0, -150.0]), 0.2, 0.0, 0.7), p_miss=0.1, false_alarm_prob=0.05
+    )
+    rng = np.random.default_rng(14)
+    pts = rng.uniform(-60, 60, (200, 2))
+    zs = np.array([[np.nan], [0.3], [-3.1]])
+    many = posed.log_likelihood_many(posed.predict(pts), zs)
+    assert many.shape == (3, 200)
+    for b, z in enumerate(zs):
+        single = posed.log_likelihood(None if np.isnan(z[0]) else z, pts)
+        assert np.array_equal(many[b], single)
+    w = np.full((6, 200), 1 / 200)
+    z = posed.sample_many(posed.predict(pts), w, rng.random((6, 5)), rng.standard_normal((6, 1)))
+    assert z.shape == (6, 1)
+    # uniform clutter over the circle: density 1 / 2 pi
+    far = np.array([[400.0, 0.0]])
+    clutter = _azimuth_sensor(p_miss=0.1, false_alarm_prob=0.1)
+    assert math.exp(clutter.log_likelihood(np.array([2.0]), far)[0]) == pytest.approx(
+        0.1 / (2 * math.pi)
+    )
+    zc = clutter.sample_many(
+        clutter.predict(far),
+        np.ones((20000, 1)),
+        np.random.default_rng(15).random((20000, 5)),
+        np.zeros((20000, 1)),
+    )[:, 0]
+    seen = zc[~np.isnan(zc)]
+    assert _binom_ok(len(seen), 20000, 0.1)
+    hist = np.histogram(seen, bins=4, range=(-math.pi, math.pi))[0]
+    assert all(_binom_ok(int(h), len(seen), 0.25) for h in hist)
+
+
+def test_measurement_is_validated_and_default_is_two_angles():
+    with pytest.raises(ValueError, match="measurement"):
+        CameraSensor(CAM, measurement="range")
+    assert CameraSensor(CAM).obs_dim == 2 and CameraSensor(CAM, measurement="azimuth").obs_dim == 1
+    assert CameraSensor(CAM).at(LEVEL).predict(np.array([[5.0, 5.0]])).bearing.shape == (1, 2)
+
+
+def test_one_azimuth_fixes_a_line_two_triangulate():
+    """Bearing-only: one look leaves the position spread along the line of sight; a second look
+    from a position 90 deg around the target fixes it (the two-angle sensor fixes it at once)."""
+    from companion.tracking.filter import ParticleFilter
+    from companion.tracking.motion import RandomWalk
+
+    wide = CameraModel(640, 480, hfov_rad=math.radians(120.0))  # both looks see the whole box
+    truth = np.array([[0.0, 0.0]])
+    rng = np.random.default_rng(16)
+    pts = rng.uniform(-40.0, 40.0, (20000, 2))
+    pose_a = Pose(np.array([-100.0, 0.0, -150.0]), 0.0, 0.0, 0.0)  # south of it: LOS north
+    pose_b = Pose(np.array([0.0, -100.0, -150.0]), 0.0, 0.0, math.pi / 2)  # west: LOS east
+
+    def spread(measurement, poses):
+        pf = ParticleFilter.from_prior(RandomWalk(var_per_s=1e-6), np.random.default_rng(0), pts)
+        sensor = CameraSensor(wide, p_miss=0.0, measurement=measurement)
+        for pose in poses:
+            posed = sensor.at(pose)
+            assert posed.predict(truth).inside[0]
+            z = posed.predict(truth).bearing[0]  # noise-free look
+            pf.update(posed, z)
+        return np.sqrt(np.diag(pf.estimate()[1]))  # sd (north, east)
+
+    # the wedge of one azimuth at 60-140 m is 2.6-6.1 m (1 sigma) wide
+    sd_one = spread("azimuth", [pose_a])
+    assert sd_one[0] > 15.0 and sd_one[1] < 7.0  # a line along the LOS (north)
+    sd_two = spread("azimuth", [pose_a, pose_b])
+    assert np.all(sd_two < 7.0) and sd_two[0] < sd_one[0] / 3.0
+    sd_bearing2 = spread("bearing2", [pose_a])
+    # two angles: a blob after one look (along the LOS slant 180 m x sigma / sin(56 deg) = 9.5 m)
+    assert np.all(sd_bearing2 < 12.0)

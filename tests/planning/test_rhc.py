@@ -123,6 +123,53 @@ def test_fast_agrees_with_faithful_within_bounds(spread):
     assert np.argmin(m_ref) == np.argmin(m_fast) == 1
 
 
+AZIMUTH = CameraSensor(CAM, measurement="azimuth")
+
+
+@pytest.mark.parametrize("spread", [6.0, 15.0])
+def test_fast_agrees_with_faithful_within_bounds_azimuth_sensor(spread):
+    """The same agreement with the bearing-only (one-angle) sensor of Simulation 3, on a 0.5 s
+    step and the [u1 u1 u2 u2] form, with samples of (S, 1) observations."""
+    rng = np.random.default_rng(4)
+    n = 150
+    pts = rng.normal([35.0, 0.0], [spread, spread], (n, 2))
+    controls = np.array([[0.2, 0.2, -0.2, -0.2], [0.0] * 4, [-0.2, -0.2, 0.2, 0.2]])
+    cfg = {"horizon_steps": 4, "n_c": 2, "n_u": 3, "dt_s": 0.5}
+    faithful = RecedingHorizonPlanner(
+        CoordinatedTurn(0.2), MOTION, AZIMUTH, RhcConfig(mode="faithful", **cfg)
+    )
+    ev = faithful.evaluate(STATE, pts, np.zeros(n), controls, np.random.default_rng(5), 40)
+    assert ev.detected.any() and not ev.detected.all()  # sees the target in some samples
+    m_ref, b_ref = cost_statistics(ev.costs)
+    fast = RecedingHorizonPlanner(CoordinatedTurn(0.2), MOTION, AZIMUTH, RhcConfig(**cfg))
+    reps = np.array(
+        [
+            fast.evaluate(
+                STATE, pts, np.zeros(n), controls, np.random.default_rng(20 + r), 20
+            ).costs.mean(axis=1)
+            for r in range(12)
+        ]
+    )
+    m_fast = reps.mean(axis=0)
+    b_fast = 3.0 * reps.std(axis=0) / math.sqrt(len(reps) - 1)
+    assert np.all(np.abs(m_fast - m_ref) <= b_fast + b_ref)
+    # and both rank the straight-ahead candidate (target in view) cheapest
+    assert np.argmin(m_ref) == np.argmin(m_fast) == 1
+
+
+def test_azimuth_plan_is_finite_and_sees_the_target():
+    """A full Simulation 3 plan (25 candidates) with the one-angle sensor: finite statistics, and
+    the candidates that keep the cloud ahead see it."""
+    rng = np.random.default_rng(6)
+    pts = rng.normal([35.0, 0.0], 8.0, (200, 2))
+    cfg = RhcConfig(n_c=2, horizon_steps=4, dt_s=0.5, n_samples=10)
+    planner = RecedingHorizonPlanner(CoordinatedTurn(0.2), MOTION, AZIMUTH, cfg)
+    plan = planner.plan(STATE, pts, np.zeros(200), np.random.default_rng(7))
+    assert plan.cost_mean.shape == (25,) and np.all(np.isfinite(plan.cost_mean))
+    assert np.all(np.isfinite(plan.cost_bound)) and plan.p_detect.max() > 0.5
+    assert np.all(np.isfinite(plan.step_entropy_mean))
+
+
 def test_plan_reports_statistics_and_prefers_keeping_target_in_view():
     rng = np.random.default_rng(4)
     pts = rng.normal([60.0, 60.0], [5.0, 5.0], (300, 2))  # ahead and to the right
