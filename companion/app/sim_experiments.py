@@ -108,7 +108,7 @@ def paper_specs(
             "paper-sim3",
             # a detected target, as in Figure 7 (the paths curve away from a known target, then
             # approach it): the box's 5.8 m standard deviation is about one bearing's ground
-            # error at 150 m (150 tan 2.5 deg = 6.5 m), not a search area
+            # error at 150 m (150 tan 2.5 deg = 6.5 m, the two-angle sensor), not a search area
             SIM3_PRIOR_HALF_EXTENT_M,
             "target",
             (ControllerSpec("long", "rhc", long), ControllerSpec("short", "rhc", short)),
