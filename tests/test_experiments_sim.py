@@ -126,7 +126,7 @@ def test_approach_metrics_straight_pursuit_against_curving_away():
     )
     assert first_pass_index(straight) == int(np.argmin(np.abs(north)))
     m = approach_metrics(straight, dt)
-    assert m["approach_turn_away_s"] == 0.0
+    assert m["approach_turn_away_s"] == 0.0 and m["approach_swerve_deg"] == 0.0
     assert m["approach_lateral_max_m"] == pytest.approx(0.0, abs=1e-9)
     assert m["first_pass_miss_m"] == pytest.approx(0.0) and m["first_pass_time_s"] == pytest.approx(
         dt * (first_pass_index(straight) + 1)
@@ -141,6 +141,15 @@ def test_approach_metrics_straight_pursuit_against_curving_away():
     assert abs(n[k1]) < 25.0
     mc = approach_metrics(curve, dt)
     assert mc["approach_turn_away_s"] == pytest.approx(3 * dt)
+    # 3 steps away at 0.2 rad/s (17.2 deg), 3 toward (17.2 deg): a complete swerve of 17.2 deg
+    assert mc["approach_swerve_deg"] == pytest.approx(math.degrees(3 * dt * 0.2))
+    # away without turning back is no swerve; away then half as much back is half
+    u_half = [0.0, 0.2, 0.2, 0.2, 0.0, 0.0, -0.1, -0.1, -0.1] + [0.0] * 6
+    half = approach_metrics(_log_from_path(np.column_stack([n, east]), (0.0, 0.0), u_half), dt)
+    assert half["approach_swerve_deg"] == pytest.approx(math.degrees(3 * dt * 0.1))
+    u_away = [0.0, 0.2, 0.2, 0.2] + [0.0] * 11
+    away = approach_metrics(_log_from_path(np.column_stack([n, east]), (0.0, 0.0), u_away), dt)
+    assert away["approach_swerve_deg"] == 0.0 and away["approach_turn_away_s"] == 3 * dt
     assert mc["approach_lateral_max_m"] > 50.0
     assert approach_metrics(RunLog(), dt) == dict.fromkeys(APPROACH_METRICS)
     # the pass ends when the aircraft is 50 m beyond its nearest: a second, nearer pass later

@@ -194,6 +194,7 @@ def run_metrics(log: RunLog, horizon: int, dt: float) -> dict[str, float | None]
 
 APPROACH_METRICS = (
     "approach_turn_away_s",
+    "approach_swerve_deg",
     "approach_lateral_max_m",
     "first_pass_miss_m",
     "first_pass_time_s",
@@ -221,6 +222,11 @@ def approach_metrics(log: RunLog, dt: float) -> dict[str, float | None]:
 
     - ``approach_turn_away_s``: time spent turning away from the side the true target is on
       (``u`` of the opposite sign to ``sin(azimuth to target - heading)``; pursuit gives 0);
+    - ``approach_swerve_deg``: the largest complete away-and-back manoeuvre: with ``C_k`` the
+      heading turned away from the target up to step k (``sum_j dt u_j`` with the sign that
+      makes turning away positive), the largest ``min(rise into k, fall after k)`` over steps
+      k: a turn away of A deg followed by a turn back toward the target of B deg gives
+      ``min(A, B)``; pursuit, flying straight, or turning away without turning back give 0;
     - ``approach_lateral_max_m``: the largest distance of the aircraft from its initial line of
       sight to the target (the line from its first logged position through the target's first
       position; a straight approach gives ~0);
@@ -235,6 +241,9 @@ def approach_metrics(log: RunLog, dt: float) -> dict[str, float | None]:
     az = np.arctan2(tgt[:, 1] - sb[:, 1], tgt[:, 0] - sb[:, 0])
     side = np.sign(np.sin(az - sb[:, 2]))  # +1: the target is to the right
     away = (np.abs(u) > 1e-9) & (np.sign(u) == -side) & (side != 0)
+    c = np.concatenate([[0.0], np.cumsum(-side * u * dt)])  # heading turned away (rad)
+    rise = c - np.minimum.accumulate(c)
+    fall = c - np.minimum.accumulate(c[::-1])[::-1]
     p = np.asarray(log.uav_ne[: k1 + 1], float)
     o = np.asarray(log.uav_ne[0], float)
     los = np.asarray(log.target_ne[0], float) - o
@@ -244,6 +253,7 @@ def approach_metrics(log: RunLog, dt: float) -> dict[str, float | None]:
     miss = float(np.linalg.norm(p[-1] - tgt[-1]))
     return {
         "approach_turn_away_s": float(np.count_nonzero(away) * dt),
+        "approach_swerve_deg": math.degrees(float(np.max(np.minimum(rise, fall)))),
         "approach_lateral_max_m": float(lateral.max()),
         "first_pass_miss_m": miss,
         "first_pass_time_s": float(log.time_s[k1]),
