@@ -686,9 +686,14 @@ def plot_experiment(
         a3.grid(alpha=0.3)
         ctl = result["controllers"]
         turn = ", ".join(
-            f"{n} {ctl[n].get('approach_turn_away_s') or 0.0:.1f} s" for n in logs if n in ctl
+            f"{n} {ctl[n].get('approach_turn_away_s') or 0.0:.1f} s / "
+            f"{ctl[n].get('approach_swerve_deg') or 0.0:.1f} deg"
+            for n in logs
+            if n in ctl
         )
-        a3.set_title(f"approaches to the first closest pass (all seeds)\nturning away: {turn}")
+        a3.set_title(
+            f"approaches to the first closest pass (all seeds)\nturning away / swerve: {turn}"
+        )
         a2.set_xlabel("time (s)")
         a2.set_ylabel("filtering entropy (nat)")
         a2.grid(alpha=0.3)
