@@ -265,3 +265,35 @@ def test_sim4_full_fidelity_runs_jsbsim_rendered_classifier(tmp_path):
     assert len(log.time_s) == 3
     assert all(np.isfinite(log.entropy))
     assert m["fraction_time_target_in_footprint"] is not None
+
+
+def test_full_fidelity_azimuth_is_the_classified_blob_ground_azimuth():
+    """fidelity="full" with the azimuth sensor: the best blob's centroid ray meets the ground and
+    its azimuth from the aircraft is the observation (the rendered camera, bearing-only)."""
+    from types import SimpleNamespace
+
+    from camera.classify import Detection
+    from camera.geometry import CameraModel, Pose
+
+    cam = CameraModel(640, 480, hfov_rad=math.radians(24.0))
+    pose = Pose(np.array([-20.0, 5.0, -150.0]), 0.1, 0.0, 0.3)
+    target = np.array([[-8.0, 12.0]])
+    px, visible = cam.project(pose, target)
+    assert visible[0]
+    other_px, _ = cam.project(pose, np.array([[-25.0, -5.0]]))
+    dets = [
+        Detection(other_px[0], 30, 0.4, np.zeros(2)),
+        Detection(px[0], 50, 0.9, np.zeros(2)),  # the best score
+    ]
+    det = object.__new__(sim_experiments._FullFidelityDetector)
+    det.classifier = SimpleNamespace(detect=lambda image, camera, rng: dets)
+    det.camera = cam
+    det.measurement = "azimuth"
+    z = det(SimpleNamespace(image=None, pose=pose))
+    want = math.atan2(12.0 - 5.0, -8.0 - (-20.0))
+    assert z.shape == (1,) and z[0] == pytest.approx(want, abs=1e-9)
+    det.measurement = "bearing2"
+    assert np.array_equal(det(SimpleNamespace(image=None, pose=pose)), np.zeros(2))
+    det.classifier = SimpleNamespace(detect=lambda image, camera, rng: [])
+    det.measurement = "azimuth"
+    assert det(SimpleNamespace(image=None, pose=pose)) is None
