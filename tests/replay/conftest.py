@@ -41,6 +41,29 @@ def free_udp_port() -> int:
         return s.getsockname()[1]
 
 
+def wait_udp_bound(port: int, timeout_s: float = 20.0) -> None:
+    """Until some process has bound 127.0.0.1:``port`` (MAVProxy listening), bounded."""
+    needle = f":{port:04X} "
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if needle in Path("/proc/net/udp").read_text():
+            return
+        time.sleep(0.05)
+
+
+def wait_file_settled(path: Path, quiet_s: float = 1.0, timeout_s: float = 15.0) -> None:
+    """Until ``path`` has not grown for ``quiet_s`` (MAVProxy wrote the last packets), bounded."""
+    deadline = time.monotonic() + timeout_s
+    size, since = -1, time.monotonic()
+    while time.monotonic() < deadline:
+        now_size = path.stat().st_size if path.is_file() else -1
+        if now_size != size:
+            size, since = now_size, time.monotonic()
+        elif time.monotonic() - since >= quiet_s:
+            return
+        time.sleep(0.05)
+
+
 def stop(proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
     """SIGTERM, bounded wait, SIGKILL."""
     if proc.poll() is None:
@@ -77,6 +100,7 @@ def dataset(tmp_path_factory) -> Dataset:
             stdout=mp_log,
             stderr=subprocess.STDOUT,
         )
+        wait_udp_bound(port)  # else the first packets of the flight are missing from its tlog
     sim_log = (d / "flightsim.log").open("w")
     sim = subprocess.Popen(
         [
@@ -111,7 +135,7 @@ def dataset(tmp_path_factory) -> Dataset:
         stop(sim)
         sim_log.close()
         if mp is not None:
-            time.sleep(0.5)  # let MAVProxy write the last packets
+            wait_file_settled(d / "mavproxy" / "mavproxy.tlog")  # the last packets written
             stop(mp)
             mp_log.close()
     assert rc == 0, (d / "flightsim.log").read_text()[-2000:]
