@@ -94,30 +94,35 @@ def test_fast_mixture_matches_motion_reference(spread_m):
         assert np.allclose(fast[:, k], ref, atol=1e-5)
 
 
-@pytest.mark.parametrize("spread", [6.0, 15.0])
-def test_fast_agrees_with_faithful_within_bounds(spread):
-    """Same expected cost: fast-mode replicas (independent plans) against Algorithm 1."""
-    rng = np.random.default_rng(2)
-    n = 150
-    pts = rng.normal([45.0, 0.0], [spread, spread], (n, 2))
-    controls = np.array([[0.2] * 3, [0.0] * 3, [-0.2] * 3])
-    cfg = {"horizon_steps": 3, "n_c": 3, "n_u": 3}
+def _fast_and_faithful(sensor, pts, controls, cfg, seed):
+    """Algorithm 1's mean costs with their 3-sigma bounds, the same for 12 independent fast-mode
+    plans, and the faithful evaluation."""
+    n = len(pts)
     faithful = RecedingHorizonPlanner(
-        CoordinatedTurn(0.2), MOTION, SENSOR, RhcConfig(mode="faithful", **cfg)
+        CoordinatedTurn(0.2), MOTION, sensor, RhcConfig(mode="faithful", **cfg)
     )
-    ev = faithful.evaluate(STATE, pts, np.zeros(n), controls, np.random.default_rng(3), 40)
+    ev = faithful.evaluate(STATE, pts, np.zeros(n), controls, np.random.default_rng(seed), 40)
     m_ref, b_ref = cost_statistics(ev.costs)
-    fast = RecedingHorizonPlanner(CoordinatedTurn(0.2), MOTION, SENSOR, RhcConfig(**cfg))
+    fast = RecedingHorizonPlanner(CoordinatedTurn(0.2), MOTION, sensor, RhcConfig(**cfg))
     reps = np.array(
         [
             fast.evaluate(
-                STATE, pts, np.zeros(n), controls, np.random.default_rng(10 + r), 20
+                STATE, pts, np.zeros(n), controls, np.random.default_rng(seed + 10 + r), 20
             ).costs.mean(axis=1)
             for r in range(12)
         ]
     )
-    m_fast = reps.mean(axis=0)
     b_fast = 3.0 * reps.std(axis=0) / math.sqrt(len(reps) - 1)
+    return m_ref, b_ref, reps.mean(axis=0), b_fast, ev
+
+
+@pytest.mark.parametrize("spread", [6.0, 15.0])
+def test_fast_agrees_with_faithful_within_bounds(spread):
+    """Same expected cost: fast-mode replicas (independent plans) against Algorithm 1."""
+    pts = np.random.default_rng(2).normal([45.0, 0.0], [spread, spread], (150, 2))
+    controls = np.array([[0.2] * 3, [0.0] * 3, [-0.2] * 3])
+    cfg = {"horizon_steps": 3, "n_c": 3, "n_u": 3}
+    m_ref, b_ref, m_fast, b_fast, _ = _fast_and_faithful(SENSOR, pts, controls, cfg, 3)
     assert np.all(np.abs(m_fast - m_ref) <= b_fast + b_ref)
     # and both rank the straight-ahead candidate (target in view) cheapest
     assert np.argmin(m_ref) == np.argmin(m_fast) == 1
@@ -130,30 +135,12 @@ AZIMUTH = CameraSensor(CAM, measurement="azimuth")
 def test_fast_agrees_with_faithful_within_bounds_azimuth_sensor(spread):
     """The same agreement with the bearing-only (one-angle) sensor of Simulation 3, on a 0.5 s
     step and the [u1 u1 u2 u2] form, with samples of (S, 1) observations."""
-    rng = np.random.default_rng(4)
-    n = 150
-    pts = rng.normal([35.0, 0.0], [spread, spread], (n, 2))
+    pts = np.random.default_rng(4).normal([35.0, 0.0], [spread, spread], (150, 2))
     controls = np.array([[0.2, 0.2, -0.2, -0.2], [0.0] * 4, [-0.2, -0.2, 0.2, 0.2]])
     cfg = {"horizon_steps": 4, "n_c": 2, "n_u": 3, "dt_s": 0.5}
-    faithful = RecedingHorizonPlanner(
-        CoordinatedTurn(0.2), MOTION, AZIMUTH, RhcConfig(mode="faithful", **cfg)
-    )
-    ev = faithful.evaluate(STATE, pts, np.zeros(n), controls, np.random.default_rng(5), 40)
+    m_ref, b_ref, m_fast, b_fast, ev = _fast_and_faithful(AZIMUTH, pts, controls, cfg, 5)
     assert ev.detected.any() and not ev.detected.all()  # sees the target in some samples
-    m_ref, b_ref = cost_statistics(ev.costs)
-    fast = RecedingHorizonPlanner(CoordinatedTurn(0.2), MOTION, AZIMUTH, RhcConfig(**cfg))
-    reps = np.array(
-        [
-            fast.evaluate(
-                STATE, pts, np.zeros(n), controls, np.random.default_rng(20 + r), 20
-            ).costs.mean(axis=1)
-            for r in range(12)
-        ]
-    )
-    m_fast = reps.mean(axis=0)
-    b_fast = 3.0 * reps.std(axis=0) / math.sqrt(len(reps) - 1)
     assert np.all(np.abs(m_fast - m_ref) <= b_fast + b_ref)
-    # and both rank the straight-ahead candidate (target in view) cheapest
     assert np.argmin(m_ref) == np.argmin(m_fast) == 1
 
 
