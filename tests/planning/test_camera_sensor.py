@@ -18,16 +18,20 @@ def _binom_ok(count: int, n: int, p: float) -> bool:
     return abs(count - n * p) <= 4.5 * sd + 1e-9
 
 
+@pytest.mark.parametrize("measurement, dim, seed", [("bearing2", 2, 1), ("azimuth", 1, 11)])
 @pytest.mark.parametrize("pfa", [0.0, 0.2])
-def test_sampler_empty_frequency_matches_likelihood(pfa):
-    sensor = CameraSensor(CAM, p_miss=0.1, false_alarm_prob=pfa).at(LEVEL)
-    rng = np.random.default_rng(1)
+def test_sampler_empty_frequency_matches_likelihood(pfa, measurement, dim, seed):
+    """Both measurements: the sampler's empty observations come as often as eq. (18) says,
+    inside the footprint and out, and a detection has ``dim`` angles."""
+    sensor = CameraSensor(CAM, p_miss=0.1, false_alarm_prob=pfa, measurement=measurement).at(LEVEL)
+    rng = np.random.default_rng(seed)
     inside_pt = np.array([[5.0, -3.0]])
     outside_pt = np.array([[200.0, 0.0]])
     assert sensor.predict(inside_pt).inside[0] and not sensor.predict(outside_pt).inside[0]
     n = 4000
     for pts in (inside_pt, outside_pt):
         z = [sensor.sample(pts, np.ones(1), rng) for _ in range(n)]
+        assert all(v.shape == (dim,) for v in z if v is not None)
         empties = sum(v is None for v in z)
         p_empty = math.exp(sensor.log_likelihood(None, pts)[0])
         assert _binom_ok(empties, n, p_empty)
@@ -144,24 +148,6 @@ SIGMA = math.radians(2.5)
 
 def _azimuth_sensor(pose=LEVEL, **kw):
     return CameraSensor(CAM, measurement="azimuth", **kw).at(pose)
-
-
-@pytest.mark.parametrize("pfa", [0.0, 0.2])
-def test_azimuth_sampler_empty_frequency_matches_likelihood(pfa):
-    sensor = _azimuth_sensor(p_miss=0.1, false_alarm_prob=pfa)
-    rng = np.random.default_rng(11)
-    inside_pt = np.array([[5.0, -3.0]])
-    outside_pt = np.array([[200.0, 0.0]])
-    assert sensor.predict(inside_pt).inside[0] and not sensor.predict(outside_pt).inside[0]
-    n = 4000
-    for pts in (inside_pt, outside_pt):
-        z = [sensor.sample(pts, np.ones(1), rng) for _ in range(n)]
-        assert all(v.shape == (1,) for v in z if v is not None)
-        empties = sum(v is None for v in z)
-        p_empty = math.exp(sensor.log_likelihood(None, pts)[0])
-        assert _binom_ok(empties, n, p_empty)
-    assert math.exp(sensor.log_likelihood(None, inside_pt)[0]) == pytest.approx(0.1 * (1 - pfa))
-    assert math.exp(sensor.log_likelihood(None, outside_pt)[0]) == pytest.approx(1 - pfa)
 
 
 def test_azimuth_is_the_ground_plane_angle_with_gaussian_noise():
