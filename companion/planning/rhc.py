@@ -64,6 +64,7 @@ from companion.planning.platform import CoordinatedTurn, PlatformState, Rollout
 from companion.planning.terminal import predicted_track, time_to_view
 from companion.tracking.camera_sensor import N_UNIFORMS, CameraSensor
 from companion.tracking.entropy import piecewise_linear
+from companion.tracking.motion import ComponentsMemo
 from companion.tracking.particles import ParticleSet, normalize_log_weights
 from companion.tracking.resampling import systematic
 
@@ -412,7 +413,7 @@ class RecedingHorizonPlanner:
         n_samples: int,
     ) -> Evaluation:
         dt = self.config.dt_s
-        motion = _ComponentsMemo.wrap(self.motion)  # each step's components serve twice
+        motion = ComponentsMemo.wrap(self.motion)  # each step's components serve twice
         c, t = controls.shape
         s_n = n_samples
         uniforms = rng.random((t, s_n, N_UNIFORMS))
@@ -539,44 +540,6 @@ class RecedingHorizonPlanner:
         arg *= 0.5 / var
         np.maximum(arg, KERNEL_EXP_CLIP, out=arg)
         return np.exp(arg, out=arg)
-
-
-class _ComponentsMemo:
-    """The motion model with ``components(x, dt)`` remembered for the last particle array.
-
-    The fast loop needs the components of each step's particles twice, to sample the next step
-    (``sample`` calls ``self.components``) and for the mixture; for road motion they cost a road
-    projection each. Arrays are recognised by their memory (data pointer, shape, strides; the
-    array is kept referenced so the memory cannot be reused) and ``dt``; the loop never writes
-    to them. Everything else is the wrapped model's.
-    """
-
-    def __init__(self, motion: Any) -> None:
-        self._motion = motion
-        self._key: tuple | None = None
-        self._held: np.ndarray | None = None
-        self._value: Any = None
-
-    @staticmethod
-    def wrap(motion: Any) -> Any:
-        """The memo when ``motion`` samples through its own ``components``, else ``motion``."""
-        from companion.tracking.motion import IsotropicMixtureMotion
-
-        return _ComponentsMemo(motion) if isinstance(motion, IsotropicMixtureMotion) else motion
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._motion, name)
-
-    def components(self, x_old: np.ndarray, dt: float) -> Any:
-        x = np.asarray(x_old, float)
-        key = (x.__array_interface__["data"][0], x.shape, x.strides, float(dt))
-        if key != self._key:
-            self._value = self._motion.components(x, dt)
-            self._key, self._held = key, x
-        return self._value
-
-    def sample(self, positions: np.ndarray, dt: float, rng: np.random.Generator) -> np.ndarray:
-        return type(self._motion).sample(self, positions, dt, rng)
 
 
 def _dense_mixture32(

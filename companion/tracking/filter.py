@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.tracking.entropy import DEFAULT_ESTIMATOR, EntropyEstimator, get_estimator
-from companion.tracking.motion import MotionModel
+from companion.tracking.motion import ComponentsMemo, MotionModel
 from companion.tracking.particles import ParticleSet, normalize_log_weights
 from companion.tracking.resampling import EssPolicy
 from companion.tracking.sensors import Observation, SensorModel
@@ -47,6 +47,14 @@ class ParticleFilter:
     recoveries: dict[str, int] = field(
         default_factory=lambda: {"nan_likelihood": 0, "all_weights_zero": 0, "nan_position": 0}
     )
+    _memo: tuple = field(default=(None, None), init=False, repr=False, compare=False)
+
+    def _motion(self) -> MotionModel:
+        """``motion`` with its components remembered: predict computes them for the particles and
+        the entropy asks for the same ones again (when the step did not resample)."""
+        if self._memo[0] is not self.motion:
+            self._memo = (self.motion, ComponentsMemo.wrap(self.motion))
+        return self._memo[1]
 
     @classmethod
     def from_prior(
@@ -64,7 +72,7 @@ class ParticleFilter:
         self.prev = self.particles
         current, resampled = self.policy.apply(self.particles, self.rng)
         self.resample_count += int(resampled)
-        moved = self.motion.sample(current.positions, dt, self.rng)
+        moved = self._motion().sample(current.positions, dt, self.rng)
         bad = ~np.all(np.isfinite(moved), axis=1)
         if np.any(bad):
             moved[bad] = current.positions[bad]
@@ -113,7 +121,7 @@ class ParticleFilter:
             def fn(x: np.ndarray) -> np.ndarray:
                 return sensor.log_likelihood(z, x)
 
-        return float(est(self.prev, self.predicted, ll, self.motion, self.last_dt, fn))
+        return float(est(self.prev, self.predicted, ll, self._motion(), self.last_dt, fn))
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """Weighted mean ``(d,)`` and covariance ``(d, d)``; always finite."""

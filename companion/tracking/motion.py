@@ -18,7 +18,7 @@ are clipped at -700 because numpy's exp is ~10x slower below about -745.
 from __future__ import annotations
 
 import math
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -342,3 +342,40 @@ class RoadMotion(IsotropicMixtureMotion):
         log_w = np.concatenate([w_first, np.full(int(both.sum()), math.log(0.5))])
         parent = np.concatenate([idx, idx[both]])
         return means, log_w, parent
+
+
+class ComponentsMemo:
+    """The motion model with ``components(x, dt)`` remembered for the last particle array.
+
+    The planner's fast loop needs the components of each step's particles twice, to sample the
+    next step (``sample`` calls ``self.components``) and for the mixture, and the filter needs them
+    to predict and again for the entropy of eq. (13); for road motion they cost a road projection
+    each. Arrays are recognised by their memory (data pointer, shape, strides; the
+    array is kept referenced so the memory cannot be reused) and ``dt``; the loop never writes
+    to them. Everything else is the wrapped model's.
+    """
+
+    def __init__(self, motion: Any) -> None:
+        self._motion = motion
+        self._key: tuple | None = None
+        self._held: np.ndarray | None = None
+        self._value: Any = None
+
+    @staticmethod
+    def wrap(motion: Any) -> Any:
+        """The memo when ``motion`` samples through its own ``components``, else ``motion``."""
+        return ComponentsMemo(motion) if isinstance(motion, IsotropicMixtureMotion) else motion
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._motion, name)
+
+    def components(self, x_old: np.ndarray, dt: float) -> Any:
+        x = np.asarray(x_old, float)
+        key = (x.__array_interface__["data"][0], x.shape, x.strides, float(dt))
+        if key != self._key:
+            self._value = self._motion.components(x, dt)
+            self._key, self._held = key, x
+        return self._value
+
+    def sample(self, positions: np.ndarray, dt: float, rng: np.random.Generator) -> np.ndarray:
+        return type(self._motion).sample(self, positions, dt, rng)

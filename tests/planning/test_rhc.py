@@ -359,8 +359,7 @@ class RoadLike(RandomWalk):
 
 def test_components_memo_samples_as_the_motion_model_and_computes_once():
     from camera.roads import Road, RoadNetwork
-    from companion.planning.rhc import _ComponentsMemo
-    from companion.tracking.motion import RoadMotion
+    from companion.tracking.motion import ComponentsMemo, RoadMotion
 
     road = RoadNetwork([Road(np.array([[-100.0, -80.0], [50.0, 60.0]]), direction="both")])
     motion = RoadMotion(road, 15.0, 5.0)
@@ -372,7 +371,7 @@ def test_components_memo_samples_as_the_motion_model_and_computes_once():
             return super().components(x_old, dt)
 
     counted = Counting(road, 15.0, 5.0)
-    memo = _ComponentsMemo.wrap(counted)
+    memo = ComponentsMemo.wrap(counted)
     x = np.random.default_rng(17).normal([0.0, 0.0], 20.0, (300, 2))
     ref = motion.sample(x, 1.0, np.random.default_rng(18))
     got = memo.sample(x, 1.0, np.random.default_rng(18))

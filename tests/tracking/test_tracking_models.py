@@ -278,3 +278,41 @@ def test_filter_tracks_and_is_reproducible() -> None:
     _, h3 = run(4)
     assert h3 != h1
     assert h1 == pytest.approx(1.3019, abs=0.1)  # Kalman steady state 0.5 log(2 pi e 0.79)
+
+
+def test_filter_computes_road_components_once_per_step_and_its_entropy_is_unchanged() -> None:
+    """Predict and the entropy share the road projections of a step that did not resample; the
+    entropy equals the estimator's on the bare motion model."""
+    from companion.tracking.entropy import DEFAULT_ESTIMATOR, get_estimator
+
+    road = RoadNetwork([Road(np.array([[-200.0, 0.0], [200.0, 0.0]]), direction="both")])
+    calls: list[int] = []
+
+    class Counting(RoadMotion):
+        def components(self, x_old, dt):
+            calls.append(len(x_old))
+            return super().components(x_old, dt)
+
+    motion = Counting(road, 12.0, 2.0)
+    rng = np.random.default_rng(5)
+    pf = ParticleFilter.from_prior(motion, rng, rng.uniform([-5.0, -100.0], [5.0, 100.0], (400, 2)))
+    sensor = FootprintSensor(
+        LinearGaussian(4.0, 2), lambda x: np.all(np.abs(x - [0.0, 20.0]) < 30.0, axis=1), 0.1
+    )
+    for k in range(3):
+        calls.clear()
+        resampled = pf.resample_count
+        pf.predict(1.0)
+        pf.update(sensor, None)
+        h = pf.entropy()
+        if pf.resample_count == resampled:
+            assert len(calls) == 1, (k, calls)
+        bare = get_estimator(DEFAULT_ESTIMATOR)(
+            pf.prev,
+            pf.predicted,
+            pf.last_loglik,
+            RoadMotion(road, 12.0, 2.0),
+            1.0,
+            lambda x: sensor.log_likelihood(None, x),
+        )
+        assert h == bare
