@@ -51,17 +51,28 @@ def wait_udp_bound(port: int, timeout_s: float = 20.0) -> None:
         time.sleep(0.05)
 
 
-def wait_file_settled(path: Path, quiet_s: float = 1.0, timeout_s: float = 15.0) -> None:
-    """Until ``path`` has not grown for ``quiet_s`` (MAVProxy wrote the last packets), bounded."""
+def last_attitude_ms(tlog: Path) -> int:
+    """The newest ATTITUDE time_boot_ms in a tlog (-1 if none or no file yet)."""
+    from pymavlink import mavutil
+
+    if not tlog.is_file():
+        return -1
+    conn = mavutil.mavlink_connection(str(tlog))
+    last = -1
+    try:
+        while (m := conn.recv_match(type="ATTITUDE", blocking=False)) is not None:
+            last = max(last, int(m.time_boot_ms))
+    finally:
+        conn.close()
+    return last
+
+
+def wait_tlog_reaches(tlog: Path, time_ms: int, timeout_s: float = 30.0) -> None:
+    """Until MAVProxy's tlog holds the flight's last ATTITUDE (a busy machine delays its relay by
+    seconds: stopped earlier, it lost the last 3 s of the flight), bounded."""
     deadline = time.monotonic() + timeout_s
-    size, since = -1, time.monotonic()
-    while time.monotonic() < deadline:
-        now_size = path.stat().st_size if path.is_file() else -1
-        if now_size != size:
-            size, since = now_size, time.monotonic()
-        elif time.monotonic() - since >= quiet_s:
-            return
-        time.sleep(0.05)
+    while time.monotonic() < deadline and last_attitude_ms(tlog) < time_ms:
+        time.sleep(0.2)
 
 
 def stop(proc: subprocess.Popen, timeout_s: float = 15.0) -> None:
@@ -135,7 +146,9 @@ def dataset(tmp_path_factory) -> Dataset:
         stop(sim)
         sim_log.close()
         if mp is not None:
-            wait_file_settled(d / "mavproxy" / "mavproxy.tlog")  # the last packets written
+            wait_tlog_reaches(
+                d / "mavproxy" / "mavproxy.tlog", last_attitude_ms(d / "sim" / "flight.tlog")
+            )
             stop(mp)
             mp_log.close()
     assert rc == 0, (d / "flightsim.log").read_text()[-2000:]
