@@ -38,7 +38,7 @@ from camera.config import UserError
 from companion.planning.platform import CoordinatedTurn, PlatformState, bank_angle
 from companion.planning.proportional import ProportionalController
 from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
-from companion.tracking.camera_sensor import CameraSensor
+from companion.tracking.camera_sensor import CameraSensor, ground_azimuth, wrap_angle
 from companion.tracking.filter import ParticleFilter
 from companion.tracking.motion import RandomWalk, RoadMotion
 from companion.tracking.prior import uniform_prior
@@ -322,8 +322,7 @@ class _FullFidelityDetector:
         ground, ok = self.camera.back_project(frame.pose, np.asarray(best.centroid_px)[None, :])
         if not ok[0]:
             return None
-        c = frame.pose.position_ned
-        return np.array([math.atan2(ground[0, 1] - c[1], ground[0, 0] - c[0])])
+        return ground_azimuth(frame.pose.position_ned, ground[:1, :2])
 
 
 def model_azimuth(
@@ -333,11 +332,8 @@ def model_azimuth(
     footprint test and P_miss draw decided that the target was seen): the true ground-plane
     azimuth from the camera pose to the target plus ``sigma * normal`` (a standard normal draw),
     wrapped into (-pi, pi], i.e. the azimuth sensor model's own draw given a detection."""
-    from companion.tracking.camera_sensor import wrap_angle
-
-    c = pose.position_ned
-    az = math.atan2(float(target_ne[1] - c[1]), float(target_ne[0] - c[0]))
-    return wrap_angle(np.array([az + sensor.sigma * normal]))
+    az = ground_azimuth(pose.position_ned, target_ne)
+    return wrap_angle(az + sensor.sigma * normal)
 
 
 def run_one(

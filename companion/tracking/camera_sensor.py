@@ -47,6 +47,13 @@ N_UNIFORMS = 5  # per sampled observation: particle, miss, false alarm, 2 clutte
 MEASUREMENTS = ("bearing2", "azimuth")
 
 
+def ground_azimuth(position_ned: np.ndarray, points_ne: np.ndarray) -> np.ndarray:
+    """Ground-plane azimuth (N,) from a camera position to ground points (N, 2): from north,
+    clockwise (east positive), in (-pi, pi]."""
+    p = np.asarray(points_ne, float).reshape(-1, 2)
+    return np.arctan2(p[:, 1] - position_ned[1], p[:, 0] - position_ned[0])
+
+
 def wrap_angle(a: np.ndarray) -> np.ndarray:
     """Angles wrapped into (-pi, pi]."""
     return np.pi - np.mod(np.pi - np.asarray(a, float), 2.0 * np.pi)
@@ -126,8 +133,7 @@ class PosedCameraSensor:
         cam = self.sensor.camera
         inside = cam.in_footprint(self.pose, p)
         if self.sensor.measurement == "azimuth":
-            c = self.pose.position_ned
-            bearing = np.arctan2(p[:, 1] - c[1], p[:, 0] - c[0])[:, None]
+            bearing = ground_azimuth(self.pose.position_ned, p)[:, None]
         else:
             bearing, _ = cam.predicted_bearing(self.pose, p)
         return Prediction(inside, bearing, self.miss_probability(p))
