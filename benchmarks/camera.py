@@ -43,8 +43,9 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 from camera.classify import ColourClassifier  # noqa: E402
 from camera.evaluate import Tally, demo_roads, random_case, score_frame  # noqa: E402
 from camera.geometry import CameraModel, Pose  # noqa: E402
-from camera.render import GroundScene, SceneRenderer  # noqa: E402
-from camera.runlog import report_json  # noqa: E402
+from camera.ground import GroundScene  # noqa: E402
+from camera.render import SceneRenderer  # noqa: E402
+from infotrack.runlog import report_json  # noqa: E402
 
 
 def analytic_corners(h: float, roll: float, yaw: float, hfov: float, vfov: float) -> np.ndarray:

@@ -31,8 +31,9 @@ from pathlib import Path
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
-from camera.runlog import report_json  # noqa: E402
-from companion.app.campaign import campaign_from_dict, run_campaign  # noqa: E402
+from companion.experiments.campaign.grid import campaign_from_dict  # noqa: E402
+from companion.experiments.campaign.runner import run_campaign  # noqa: E402
+from infotrack.runlog import report_json  # noqa: E402
 
 
 def bench_campaign(runs: int, duration_s: float) -> dict:

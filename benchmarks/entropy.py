@@ -28,7 +28,6 @@ from pathlib import Path  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from camera.runlog import report_json  # noqa: E402
 from companion.tracking import (  # noqa: E402
     ESTIMATORS,
     FootprintSensor,
@@ -36,6 +35,7 @@ from companion.tracking import (  # noqa: E402
     ParticleFilter,
     RandomWalk,
 )
+from infotrack.runlog import report_json  # noqa: E402
 
 AREA_M = 400.0
 FOOTPRINT_RADIUS_M = 32.0  # 150 m altitude, 24 deg field of view

@@ -37,10 +37,10 @@ import numpy as np
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
-from camera.runlog import report_json  # noqa: E402
 from flightsim import maneuvers  # noqa: E402
 from flightsim.scenario import load_scenario  # noqa: E402
 from flightsim.sim import Simulation  # noqa: E402
+from infotrack.runlog import report_json  # noqa: E402
 
 
 def realtime_factor(sim: Simulation, seconds: float, warmup_s: float = 0.0) -> tuple[float, float]:

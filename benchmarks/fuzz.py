@@ -43,7 +43,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from camera.runlog import report_json  # noqa: E402
+from infotrack.runlog import report_json  # noqa: E402
 
 mavlink = mavutil.mavlink
 ROOT = Path(__file__).resolve().parents[1]

@@ -26,12 +26,12 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
 from camera.geometry import CameraModel  # noqa: E402
-from camera.roads import Road, RoadNetwork  # noqa: E402
-from camera.runlog import report_json  # noqa: E402
 from companion.planning.platform import CoordinatedTurn, PlatformState  # noqa: E402
 from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig  # noqa: E402
 from companion.tracking.camera_sensor import CameraSensor  # noqa: E402
 from companion.tracking.motion import RoadMotion  # noqa: E402
+from infotrack.roads import Road, RoadNetwork  # noqa: E402
+from infotrack.runlog import report_json  # noqa: E402
 
 STATE = PlatformState(-250.0, -200.0, math.radians(45.0), 20.0, 150.0)
 

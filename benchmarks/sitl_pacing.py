@@ -35,9 +35,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from camera.frame_wire import HEADER, unpack_header  # noqa: E402
-from camera.frame_wire import _recv_exact as _exact  # noqa: E402
-from camera.runlog import report_json  # noqa: E402
+from infotrack.frame_wire import HEADER, unpack_header  # noqa: E402
+from infotrack.frame_wire import recv_exact as _exact  # noqa: E402
+from infotrack.runlog import report_json  # noqa: E402
 
 
 def _free_port(kind: int) -> int:

@@ -31,7 +31,7 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from camera.runlog import report_json  # noqa: E402
+from infotrack.runlog import report_json  # noqa: E402
 
 
 def rss_mb() -> float:
@@ -63,9 +63,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1)
     args = ap.parse_args(argv)
 
-    from companion.app.config import load_companion_config
-    from companion.app.live import build_filter, build_motion, build_sensor, estimator_name
-    from companion.app.tracker_loop import FrameTracker
+    from companion.pipeline.builders import build_filter, build_motion, build_sensor, estimator_name
+    from companion.pipeline.config import load_companion_config
+    from companion.pipeline.tracker_loop import FrameTracker
     from companion.planning.platform import PlatformState, bank_angle
     from companion.planning.proportional import ProportionalController
     from flightsim.scenario import load_scenario, resolve_scenario_path

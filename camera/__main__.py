@@ -2,7 +2,7 @@
 
 import sys
 
-from camera.config import subcommand_cli
+from infotrack.config import subcommand_cli
 
 main = subcommand_cli(
     "python -m camera",

@@ -25,9 +25,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from camera.config import ConfigError, Field, read_table
 from camera.geometry import CameraModel
-from camera.render import TargetAppearance
+from camera.target import TargetAppearance
+from infotrack.config import ConfigError, Field, read_table
 
 CLASSIFIER_FIELDS: tuple[Field, ...] = (
     Field("hue_min_deg", float, 12.0, lo=0.0, hi=360.0, doc="lowest hue accepted"),

@@ -22,7 +22,7 @@ import numpy as np
 
 from camera.classify import Detection
 from camera.geometry import CameraModel, Pose
-from camera.roads import Road, RoadNetwork
+from infotrack.roads import Road, RoadNetwork
 
 
 def demo_roads() -> RoadNetwork:

@@ -16,24 +16,19 @@ import cv2
 import numpy as np
 
 from camera.classify import ColourClassifier, Detection
-from camera.config import ConfigError, UserError, in_file, load_toml
 from camera.evaluate import demo_roads
 from camera.geometry import CameraModel, Pose
 from camera.render import SceneRenderer
-from camera.roads import roads_from_config
-
-SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "configs" / "scenarios"
+from infotrack.bundled import SCENARIOS_DIR, resolve_bundled
+from infotrack.config import ConfigError, UserError, in_file, load_toml
+from infotrack.roads import roads_from_config
 
 
 def load_camera_tables(scenario: str) -> tuple[str, dict[str, Any]]:
     """(path or 'none', raw TOML dict) of a scenario path, bundled name, or ``none``."""
     if scenario.lower() == "none":
         return "none", {}
-    p = Path(scenario)
-    if not p.is_file() and not p.parent.parts:
-        bundled = SCENARIOS_DIR / (p.name if p.suffix == ".toml" else f"{p.name}.toml")
-        if bundled.is_file():
-            p = bundled
+    p = resolve_bundled(scenario, SCENARIOS_DIR)
     return str(p), load_toml(p)
 
 

@@ -1,9 +1,9 @@
 """Geometry of a pinhole camera fixed to a (banking) aircraft over flat ground.
 
-Frames (see DESIGN.md): world NED with the ground at z = 0; body FRD; camera as OpenCV (x right,
-y down, z along the optical axis). The aircraft attitude is ZYX Euler (yaw, pitch, roll) of body
-relative to NED. The mount rotation body -> camera is, at zero mount angles, "straight down, image
-top toward the nose": camera z = body z, camera x = body y (right wing), camera y = -body x.
+Frames (docs/architecture.md): world NED with the ground at z = 0; body FRD; camera as OpenCV (x
+right, y down, z along the optical axis). The aircraft attitude is ZYX Euler (yaw, pitch, roll) of
+body relative to NED. The mount rotation body -> camera is, at zero mount angles, "straight down,
+image top toward the nose": camera z = body z, camera x = body y (right wing), camera y = -body x.
 Non-zero ``mount_roll/pitch/yaw`` rotate the camera like a gimbal in body axes (ZYX): a positive
 mount roll tilts the view like a positive aircraft roll (toward the left wing), a positive mount
 pitch tilts the optical axis toward the nose.
@@ -40,7 +40,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from camera.config import ConfigError, Field, read_table
+from infotrack.config import ConfigError, Field, read_table
 
 STABILISE = ("none", "roll", "level")
 
@@ -179,7 +179,7 @@ def _as_pixels(pixels: np.ndarray) -> np.ndarray:
     return px
 
 
-def _clip_half_plane(poly: np.ndarray, n: np.ndarray, offset: float) -> np.ndarray:
+def clip_half_plane(poly: np.ndarray, n: np.ndarray, offset: float) -> np.ndarray:
     """Sutherland-Hodgman: keep the part of polygon (M, d) where poly @ n >= offset."""
     if len(poly) == 0:
         return poly
@@ -363,7 +363,8 @@ class CameraModel:
         pitch = 0.0 if self.stabilise == "level" else pose.pitch
         return euler_zyx(0.0, pitch, pose.yaw)
 
-    def _camera_points(self, pose: Pose, points: np.ndarray) -> np.ndarray:
+    def camera_points(self, pose: Pose, points: np.ndarray) -> np.ndarray:
+        """World points (N, 3), or ground points (N, 2), in the camera frame (N, 3)."""
         R, C = self.world_to_camera(pose)
         p = np.asarray(points, float)
         if p.ndim == 2 and p.shape[1] == 2:  # ground points: skip building (N, 3)
@@ -376,7 +377,7 @@ class CameraModel:
         ``visible``: in front of the camera and inside the image; pixels of points behind the
         camera are NaN.
         """
-        pc = self._camera_points(pose, points)
+        pc = self.camera_points(pose, points)
         z = pc[:, 2]
         front = z > 1e-9
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -439,7 +440,7 @@ class CameraModel:
         delta = min(0.5, alt / (2.0 * rmax))
         clipped = bool(np.any(poly @ n_down < delta))
         if clipped:
-            poly = _clip_half_plane(poly, n_down, delta)
+            poly = clip_half_plane(poly, n_down, delta)
             if len(poly) < 3:
                 return Footprint(np.zeros((0, 2)), True)
         d = poly @ R  # world directions
@@ -451,7 +452,7 @@ class CameraModel:
             normals = np.column_stack([np.cos(ang), np.sin(ang)])
             off = -rmax * math.cos(math.pi / _DISK_SIDES)
             for nrm in normals:
-                rel = _clip_half_plane(rel, -nrm, off)
+                rel = clip_half_plane(rel, -nrm, off)
             if len(rel) < 3:
                 return Footprint(np.zeros((0, 2)), True)
             ground = C[:2] + rel
@@ -542,7 +543,7 @@ class CameraModel:
         if p.ndim == 2 and p.shape[1] == 2:
             x, y, z = self._ground_xyz(pose, p)
         else:
-            pc = self._camera_points(pose, p)
+            pc = self.camera_points(pose, p)
             x, y, z = pc[:, 0], pc[:, 1], pc[:, 2]
         return np.column_stack([np.arctan2(x, z), np.arctan2(y, z)]), z > 0.0
 

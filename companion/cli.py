@@ -7,13 +7,13 @@ import os
 for _name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_name, "1")
 
-from camera.config import subcommand_cli  # noqa: E402
+from infotrack.config import subcommand_cli  # noqa: E402
 
 SUBCOMMAND_MODULES: tuple[str, ...] = (
-    "companion.app.experiments",
-    "companion.app.live",
-    "companion.app.replay",
-    "companion.app.campaign",
+    "companion.experiments.cli",
+    "companion.live.run",
+    "companion.replay.run",
+    "companion.experiments.campaign.cli",
 )  # subcommand modules are added here as they land
 
 main = subcommand_cli(

@@ -1,6 +1,6 @@
 """`flightsim` console script; each subcommand lives in its own module (``add_parser``)."""
 
-from camera.config import subcommand_cli
+from infotrack.config import subcommand_cli
 
 SUBCOMMAND_MODULES: tuple[str, ...] = ("flightsim.commands", "flightsim.run")  # add modules here
 

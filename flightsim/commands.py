@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from camera.config import UserError, in_file
-from camera.runlog import versions
 from flightsim.autopilot import GUIDED, MODE_NAMES, RTL
 from flightsim.jsbsim_vehicle import STALL_ALPHA_RAD, STALL_SPEED_MPS
 from flightsim.scenario import Scenario, load_scenario
+from infotrack.config import UserError, in_file
+from infotrack.runlog import versions
 
 RollPattern = Callable[[float], float | None]
 

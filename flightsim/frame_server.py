@@ -1,11 +1,11 @@
 """Camera frame stream over TCP (127.0.0.1:P) to every connected client.
 
 The wire format (a 28-byte header with seq, sim timestamp in us, encoding, size, then a JPEG or raw
-BGR payload) is ``camera.frame_wire``, the codec the companion reads with; README "Frame stream"
-documents it. Each client has a short queue; when it is full the oldest queued frame is dropped
-and counted, so a slow client loses frames and the simulation never waits for it. Encoding
-happens once per frame in an encoder thread (OpenCV releases the GIL while it compresses, so it
-runs beside the simulation loop; if it falls behind, the oldest waiting frame is dropped and
+BGR payload) is ``infotrack.frame_wire``, the codec the companion reads with; docs/flightsim.md
+"Frame stream" documents it. Each client has a short queue; when it is full the oldest queued frame
+is dropped and counted, so a slow client loses frames and the simulation never waits for it.
+Encoding happens once per frame in an encoder thread (OpenCV releases the GIL while it compresses,
+so it runs beside the simulation loop; if it falls behind, the oldest waiting frame is dropped and
 counted too); sending happens in one thread per client.
 """
 
@@ -19,8 +19,8 @@ from collections import deque
 
 import numpy as np
 
-from camera.config import UserError
-from camera.frame_wire import ENCODINGS, encode_frame
+from infotrack.config import UserError
+from infotrack.frame_wire import ENCODINGS, encode_frame
 
 log = logging.getLogger(__name__)
 

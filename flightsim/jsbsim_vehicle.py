@@ -16,12 +16,12 @@ from pathlib import Path
 
 import numpy as np
 
-from camera.config import ConfigError
-from camera.geodesy import Home, geodetic_to_ned, ned_to_geodetic
 from flightsim.vehicle import G_MPS2, Controls, InitialState, VehicleState, Wind
+from infotrack.bundled import CONFIGS_DIR
+from infotrack.config import ConfigError
+from infotrack.geodesy import Home, geodetic_to_ned, ned_to_geodetic
 
 FT = 0.3048
-CONFIGS_DIR = Path(__file__).resolve().parents[1] / "configs"
 SERVO_TAU_S = 0.05
 MOTOR_TAU_S = 0.2
 # stall margins of infotrack_uav (its lift peaks at alpha 0.42 rad; CL_max 1.63 -> 12 m/s at 8 kg)

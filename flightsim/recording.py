@@ -21,7 +21,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from camera.config import UserError
+from infotrack.config import UserError
 
 
 class TlogWriter:

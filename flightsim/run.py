@@ -18,8 +18,8 @@ import time
 from pathlib import Path
 from typing import Any
 
-from camera.config import UserError
-from camera.signing import load_signing_key
+from infotrack.config import UserError
+from infotrack.mavlink.signing import load_signing_key
 
 log = logging.getLogger(__name__)
 
@@ -131,7 +131,7 @@ def run_command(args: argparse.Namespace) -> int:
     """Entry point of `flightsim run`."""
     _check_args(args)
     from flightsim.frame_server import FrameServer
-    from flightsim.mavlink_endpoint import MavlinkEndpoint
+    from flightsim.mavlink.endpoint import MavlinkEndpoint
     from flightsim.recording import TlogWriter, TruthWriter, VideoRecorder, truth_record
     from flightsim.scenario import load_scenario
     from flightsim.sim import Simulation

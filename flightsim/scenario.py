@@ -1,6 +1,6 @@
 """Scenario files (TOML in ``configs/scenarios/``): validated into one ``Scenario`` object.
 
-Every key is declared as a ``camera.config.Field`` row and documented in ``configs/README.md``;
+Every key is declared as a ``infotrack.config.Field`` row and documented in ``configs/README.md``;
 unknown keys, missing required keys, wrong types and out-of-range values raise ``ConfigError``
 with one line naming the file and the dotted key. Sections the companion owns (``prior``,
 ``tracker``, ``planner``, ``companion``) are passed through untouched in ``raw`` for it to
@@ -17,14 +17,14 @@ from typing import Any
 
 import numpy as np
 
-from camera.config import ConfigError, Field, in_file, load_toml, read_table
-from camera.geodesy import Home
 from camera.geometry import CameraModel
-from camera.roads import RoadNetwork, roads_from_config
 from flightsim.autopilot import SUPPORTED_MODES, AutopilotParams, mode_number
 from flightsim.vehicle import InitialState, KinematicParams, Wind
+from infotrack.bundled import SCENARIOS_DIR, resolve_bundled
+from infotrack.config import ConfigError, Field, in_file, load_toml, read_table
+from infotrack.geodesy import Home
+from infotrack.roads import RoadNetwork, roads_from_config
 
-SCENARIOS_DIR = Path(__file__).resolve().parents[1] / "configs" / "scenarios"
 COMPANION_SECTIONS = ("prior", "tracker", "planner", "speed", "companion")
 
 TOP_FIELDS = (
@@ -347,13 +347,14 @@ def scenario_from_dict(raw: dict[str, Any], path: Path | None = None) -> Scenari
 
 
 def _check_render(table: Any) -> None:
-    """Validate ``[render]`` with camera.render's own fields (when that module is present)."""
+    """Validate ``[render]`` with the camera's own fields (when the camera package is present)."""
     try:
-        from camera import render
+        from camera.render_config import RENDER_FIELDS
+        from camera.target import TargetAppearance
     except ImportError:
         return
-    cfg = read_table(table, render.RENDER_FIELDS, "render", allow_extra=("target",))
-    render.TargetAppearance.from_config(cfg.get("target"), "render.target")
+    cfg = read_table(table, RENDER_FIELDS, "render", allow_extra=("target",))
+    TargetAppearance.from_config(cfg.get("target"), "render.target")
 
 
 def _check_classifier(table: Any) -> None:
@@ -367,13 +368,7 @@ def _check_classifier(table: Any) -> None:
 
 def resolve_scenario_path(path: str | Path) -> Path:
     """A path as given, or a bundled scenario name (``paper-sim2``) in configs/scenarios/."""
-    p = Path(path)
-    if p.is_file():
-        return p
-    bundled = SCENARIOS_DIR / (p.name if p.suffix == ".toml" else f"{p.name}.toml")
-    if not p.parent.parts and bundled.is_file():
-        return bundled
-    return p
+    return resolve_bundled(path, SCENARIOS_DIR)
 
 
 def load_scenario(path: str | Path) -> Scenario:

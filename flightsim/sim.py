@@ -22,13 +22,13 @@ from typing import Any
 
 import numpy as np
 
-from camera.config import UserError, in_file
 from camera.geometry import Pose
 from flightsim.autopilot import AttitudeTarget, Autopilot
 from flightsim.jsbsim_vehicle import JSBSimVehicle
 from flightsim.scenario import Scenario
 from flightsim.vehicle import KinematicVehicle, Vehicle, VehicleState
 from flightsim.world import TargetMotion, TargetTruth
+from infotrack.config import UserError, in_file
 
 VEHICLES = ("jsbsim", "kinematic")
 CAMERAS = ("rendered", "model", "none")

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from camera.roads import RoadNetwork
 from flightsim.scenario import TargetConfig
+from infotrack.roads import RoadNetwork
 
 
 @dataclass(frozen=True, eq=False)

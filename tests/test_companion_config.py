@@ -4,8 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from camera.config import ConfigError
-from companion.app.config import (
+from companion.pipeline.config import (
     COMPANION_FIELDS,
     PLANNER_FIELDS,
     PRIOR_FIELDS,
@@ -14,6 +13,7 @@ from companion.app.config import (
     companion_config,
     load_companion_config,
 )
+from infotrack.config import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -8,13 +8,13 @@ from pathlib import Path
 
 import pytest
 
-from companion.app.experiments import (
+from companion.cli import main
+from companion.experiments.kalman import (
     KalmanConfig,
     kf_entropies,
     kf_steady_entropy,
     run_kalman,
 )
-from companion.cli import main
 
 KEYS = {
     "estimator",

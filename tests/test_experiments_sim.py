@@ -9,19 +9,19 @@ import sys
 import numpy as np
 import pytest
 
-from companion.app import sim_experiments
-from companion.app.sim_experiments import (
+from companion.cli import main
+from companion.experiments import sim_runner
+from companion.experiments.sim import paper_specs
+from companion.experiments.sim_runner import run_one
+from companion.experiments.stats import (
     APPROACH_METRICS,
     RunLog,
     approach_metrics,
     first_pass_index,
     paired_difference,
-    paper_specs,
     realised_costs,
     run_metrics,
-    run_one,
 )
-from companion.cli import main
 
 
 def test_realised_cost_is_sum_of_next_t_entropies():
@@ -77,7 +77,7 @@ def test_sim3_azimuth_observations_follow_the_sensor_model(monkeypatch):
     """The truth's observations in a sim3 run: one per detected frame, the ground-plane azimuth
     from the frame's pose to the true target within the sensor's noise; seeded."""
     calls = []
-    real = sim_experiments.model_azimuth
+    real = sim_runner.model_azimuth
 
     def spy(sensor, pose, target_ne, normal):
         z = real(sensor, pose, target_ne, normal)
@@ -86,7 +86,7 @@ def test_sim3_azimuth_observations_follow_the_sensor_model(monkeypatch):
         calls.append((float(z[0]), truth, normal, sensor.sigma))
         return z
 
-    monkeypatch.setattr(sim_experiments, "model_azimuth", spy)
+    monkeypatch.setattr(sim_runner, "model_azimuth", spy)
     spec = paper_specs(n_samples=3)["sim3"]
     log, m = run_one(spec, spec.controllers[1], 2, n_particles=80, duration_s=16.0)
     assert m["time_to_first_detection_s"] is not None
@@ -293,7 +293,7 @@ def test_full_fidelity_azimuth_is_the_classified_blob_ground_azimuth():
         Detection(other_px[0], 30, 0.4, np.zeros(2)),
         Detection(px[0], 50, 0.9, np.zeros(2)),  # the best score
     ]
-    det = object.__new__(sim_experiments._FullFidelityDetector)
+    det = object.__new__(sim_runner.FullFidelityDetector)
     det.classifier = SimpleNamespace(detect=lambda image, camera, rng: dets)
     det.camera = cam
     det.measurement = "azimuth"

@@ -6,8 +6,8 @@ import json
 import numpy as np
 import pytest
 
-from companion.app.pass_study import PassStudy, run_passes
 from companion.cli import main
+from companion.experiments.passes import PassStudy, run_passes
 
 
 @pytest.fixture(scope="module")

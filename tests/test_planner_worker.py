@@ -9,14 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.app.config import load_companion_config
-from companion.app.live import (
-    PlanController,
-    PlannerWorker,
-    PlanRequest,
-    build_motion,
-    build_sensor,
-)
+from companion.live.planner_worker import PlanController, PlannerWorker, PlanRequest
+from companion.pipeline.builders import build_motion, build_sensor
+from companion.pipeline.config import load_companion_config
 from companion.planning.platform import PlatformState
 
 ROOT = Path(__file__).resolve().parents[1]

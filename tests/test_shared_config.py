@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from camera.config import ConfigError, Field, load_toml, read_table, subcommand_cli
-from camera.geodesy import Home, geodetic_to_ned, ned_to_geodetic
-from camera.roads import roads_from_config
+from infotrack.config import ConfigError, Field, load_toml, read_table, subcommand_cli
+from infotrack.geodesy import Home, geodetic_to_ned, ned_to_geodetic
+from infotrack.roads import roads_from_config
 
 FIELDS = (
     Field("altitude_m", float, 150.0, lo=0.0, lo_open=True),

@@ -26,13 +26,13 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 (signing, messages above id 255)
 from pymavlink import mavutil
 
-from camera.config import UserError
-from camera.geodesy import Home, geodetic_to_ned
-from camera.mavlink_udp import whole_datagrams
-from camera.signing import install_signing
 from companion.link.clock import ClockMap
 from companion.link.pose_history import PoseHistory
 from companion.link.profiles import AutopilotProfile, profile_for
+from infotrack.config import UserError
+from infotrack.geodesy import Home, geodetic_to_ned
+from infotrack.mavlink.datagrams import whole_datagrams
+from infotrack.mavlink.signing import install_signing
 
 log = logging.getLogger(__name__)
 mavlink = mavutil.mavlink

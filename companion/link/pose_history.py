@@ -2,8 +2,8 @@
 
 ATTITUDE and GLOBAL_POSITION_INT arrive as separate streams at their own times; each is kept in a
 bounded ring and interpolated on its own, so a frame stamped between samples gets the pose at its
-own time (DESIGN: "every frame is processed with the pose interpolated at the frame's own
-timestamp"). A query outside the covered span or across a gap larger than ``max_gap_s`` returns
+own time (docs/architecture.md: "every frame is processed with the pose interpolated at the frame's
+own timestamp"). A query outside the covered span or across a gap larger than ``max_gap_s`` returns
 None: a stale pose is never used.
 """
 

@@ -23,7 +23,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from scipy.spatial import cKDTree
 
-from camera.roads import RoadNetwork
+from infotrack.roads import RoadNetwork
 
 EXP_CLIP = -700.0
 DENSE_MAX_PAIRS = 50_000  # "auto" may use the truncated path above this many (point, comp.) pairs

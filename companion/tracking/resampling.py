@@ -1,7 +1,7 @@
 """Resampling schemes: plain functions from normalised weights ``(N,)`` to ancestor indices.
 
 All four are unbiased: the expected number of offspring of particle ``i`` is ``N w_i``. Systematic
-has the lowest variance for its cost and is the default (DESIGN.md). ``EssPolicy`` decides when.
+has the lowest variance for its cost and is the default. ``EssPolicy`` decides when.
 """
 
 from __future__ import annotations

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from camera.config import UserError
+from infotrack.config import UserError
 
 log = logging.getLogger(__name__)
 
@@ -194,7 +194,7 @@ class SimStreamSource(FrameSource):
     def _run(self) -> None:
         import socket
 
-        from camera.frame_wire import FrameDecodeError, read_frame
+        from infotrack.frame_wire import FrameDecodeError, read_frame
 
         while not self._stop.is_set():
             if self._sock is None:

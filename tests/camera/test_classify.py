@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from camera.classify import ColourClassifier
-from camera.config import ConfigError
 from camera.evaluate import Tally, demo_roads, random_case, score_frame
 from camera.geometry import CameraModel, Pose
-from camera.render import GroundScene, SceneRenderer
+from camera.ground import GroundScene
+from camera.render import SceneRenderer
+from infotrack.config import ConfigError
 
 TARGET_BGR = (0, 90, 255)
 

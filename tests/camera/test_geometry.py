@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from camera.config import ConfigError
 from camera.geometry import CameraModel, Pose, euler_zyx
+from infotrack.config import ConfigError
 
 RNG_SEED = 1234
 

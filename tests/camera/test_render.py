@@ -8,11 +8,13 @@ import math
 import numpy as np
 import pytest
 
-from camera.config import ConfigError
 from camera.evaluate import demo_roads
 from camera.geometry import CameraModel, Pose
-from camera.render import GroundScene, SceneRenderer, TargetAppearance
-from camera.roads import Road, RoadNetwork
+from camera.ground import GroundScene
+from camera.render import SceneRenderer
+from camera.target import TargetAppearance
+from infotrack.config import ConfigError
+from infotrack.roads import Road, RoadNetwork
 
 STRAIGHT_ROAD = RoadNetwork([Road(np.array([[-1000.0, 30.0], [1000.0, 30.0]]), False, "both", 8.0)])
 
@@ -171,17 +173,17 @@ def test_render_from_config() -> None:
 
 def test_tile_noise_matches_the_interpolation_matrix_reference() -> None:
     """The gather-based value noise equals the plain smoothstep matrix product A_n V A_e^T."""
-    from camera.render import _hash_uniform, _interp_matrix
+    from camera.noise import hash_uniform, interp_matrix
 
     scene = GroundScene(RoadNetwork([]), seed=8)
     north, east = scene.texel_centres(0, -3, 5)
     for salt, spacing in ((1, 70.0), (3, 7.0), (4, 0.9)):
-        an, kn = _interp_matrix(north, spacing)
-        ae, ke = _interp_matrix(east, spacing)
+        an, kn = interp_matrix(north, spacing)
+        ae, ke = interp_matrix(east, spacing)
         gi, gj = np.meshgrid(
             np.arange(an.shape[1]) + kn, np.arange(ae.shape[1]) + ke, indexing="ij"
         )
-        ref = an @ (_hash_uniform(8, salt, gi, gj) - 0.5) @ ae.T
+        ref = an @ (hash_uniform(8, salt, gi, gj) - 0.5) @ ae.T
         np.testing.assert_allclose(scene._noise(north, east, salt, spacing), ref, atol=1e-5)
 
 

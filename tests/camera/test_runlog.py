@@ -3,7 +3,7 @@
 import json
 import math
 
-from camera.runlog import report_json, write_json
+from infotrack.runlog import report_json, write_json
 
 
 def test_write_json_turns_non_finite_into_null(tmp_path):

@@ -13,20 +13,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.app.campaign import (
-    CAMPAIGNS_DIR,
+from companion.cli import main
+from companion.experiments.campaign.grid import campaign_from_dict, load_campaign
+from companion.experiments.campaign.report import aggregate, markdown_table, mean_interval
+from companion.experiments.campaign.runner import (
     Progress,
     ResultWriter,
-    aggregate,
-    campaign_from_dict,
-    load_campaign,
-    markdown_table,
-    mean_interval,
     read_results,
     run_campaign,
 )
-from companion.app.sim_experiments import METRICS
-from companion.cli import main
+from companion.experiments.stats import METRICS
+from infotrack.bundled import CAMPAIGNS_DIR
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -189,7 +186,7 @@ def test_truncated_last_line_is_cut_and_appends_stay_whole(tmp_path):
 def test_a_corrupt_complete_line_is_a_user_error(tmp_path, capsys):
     path = tmp_path / "results.jsonl"
     path.write_text('{"id": "a"}\nnot json\n')
-    from camera.config import UserError
+    from infotrack.config import UserError
 
     with pytest.raises(UserError, match=r"results.jsonl:2: not a campaign result line"):
         read_results(path)
@@ -379,7 +376,7 @@ def test_paired_difference_against_the_reference_controller():
 
 @pytest.mark.parametrize("kind", ["local", "dask"])
 def test_workers_run_blas_single_threaded(monkeypatch, kind):
-    from companion.app.campaign import BLAS_ENV, open_executor
+    from companion.experiments.campaign.executors import BLAS_ENV, open_executor
 
     for name in BLAS_ENV:
         monkeypatch.setenv(name, "4")
@@ -390,7 +387,7 @@ def test_workers_run_blas_single_threaded(monkeypatch, kind):
 
 
 def test_a_second_campaign_on_the_same_directory_is_refused(tmp_path):
-    from camera.config import UserError
+    from infotrack.config import UserError
 
     path = tmp_path / "results.jsonl"
     first = ResultWriter(path)

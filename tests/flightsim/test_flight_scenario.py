@@ -6,11 +6,11 @@ from pathlib import Path
 
 import pytest
 
-from camera.config import ConfigError
 from flightsim import scenario as sc_mod
 from flightsim.autopilot import LOITER
 from flightsim.cli import main as flightsim_main
 from flightsim.scenario import SCENARIOS_DIR, load_scenario
+from infotrack.config import ConfigError
 
 BUNDLED = ["paper-sim2", "paper-sim3", "paper-sim4", "demo"]
 

@@ -5,11 +5,11 @@ import math
 import numpy as np
 import pytest
 
-from camera.config import ConfigError
-from camera.geodesy import Home
 from flightsim.autopilot import GUIDED, STABILIZE, Autopilot
 from flightsim.jsbsim_vehicle import STALL_ALPHA_RAD, JSBSimVehicle
 from flightsim.vehicle import G_MPS2, Controls, InitialState, KinematicVehicle, Vehicle, Wind
+from infotrack.config import ConfigError
+from infotrack.geodesy import Home
 
 HOME = Home(37.4, -122.0, 10.0)
 START = InitialState(north_m=0.0, east_m=0.0, altitude_m=150.0, heading_rad=0.0, airspeed_mps=20.0)

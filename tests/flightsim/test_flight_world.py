@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from camera.roads import Road, RoadNetwork
 from flightsim.scenario import TargetConfig
 from flightsim.world import TargetMotion
+from infotrack.roads import Road, RoadNetwork
 
 
 def config(**kw):

@@ -22,7 +22,7 @@ from hypothesis import strategies as st
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil
 
-from flightsim.mavlink_endpoint import MavlinkEndpoint
+from flightsim.mavlink.endpoint import MavlinkEndpoint
 from flightsim.scenario import load_scenario
 from flightsim.sim import Simulation
 from tests.link.fake_autopilot import FakeAutopilot
@@ -186,7 +186,7 @@ def test_absurd_setpoints_are_counted_never_flown(sim_endpoint) -> None:
     ep.service()
     assert ep.stats.attitude_targets_invalid - invalid0 == len(bad_q)
     assert sim.autopilot.targets_accepted == accepted0  # NaN thrust rejected by the autopilot
-    from flightsim.mavlink_endpoint import quaternion_from_euler
+    from flightsim.mavlink.ardupilot import quaternion_from_euler
 
     q = quaternion_from_euler(math.radians(-20), 0, 0)
     msg = mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 0xC6, q, 0, 0, 0, 0.5)
@@ -315,7 +315,8 @@ def test_companion_link_keeps_its_telemetry_through_a_flood(companion_link) -> N
 def test_a_cut_frame_does_not_swallow_the_next_datagram(end, request) -> None:
     """pymavlink parses UDP as one byte stream: a lone 0xFD byte from anyone made it wait for a
     253-byte frame built from the next real datagrams (about 12 packets lost per stray byte;
-    found by the fuzz test). camera.mavlink_udp drops a cut frame when the next datagram comes."""
+    found by the fuzz test). infotrack.mavlink.datagrams drops a cut frame when the next
+    datagram comes."""
     enc = mavlink.MAVLink(None, srcSystem=1 if end == "companion" else 255, srcComponent=1)
     cut = b"\xfd"
     if end == "sim":

@@ -19,9 +19,9 @@ import sys
 import numpy as np
 import pytest
 
-from camera.geodesy import geodetic_to_ned
-from camera.signing import load_signing_key
 from flightsim.scenario import load_scenario
+from infotrack.geodesy import geodetic_to_ned
+from infotrack.mavlink.signing import load_signing_key
 from tests.sitl.conftest import ROOT, free_port, mavlink, mavutil, recv
 
 SCENARIO = ROOT / "tests" / "data" / "e2e_track.toml"

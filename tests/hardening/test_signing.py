@@ -13,9 +13,9 @@ import time
 import numpy as np
 import pytest
 
-from camera.config import UserError
-from camera.signing import RateLimitedWarning, load_signing_key
-from flightsim.mavlink_endpoint import quaternion_from_euler
+from flightsim.mavlink.ardupilot import quaternion_from_euler
+from infotrack.config import UserError
+from infotrack.mavlink.signing import RateLimitedWarning, load_signing_key
 from tests.sitl.conftest import command_long, free_port, mavlink, mavutil, recv
 
 ROLL_ONLY_MASK = 0xC6
@@ -143,13 +143,13 @@ def test_key_file_raw_passphrase_errors_and_world_readable_warning(tmp_path, cap
     raw = tmp_path / "raw.key"
     raw.write_bytes(b"k" * 32)
     raw.chmod(0o600)
-    with caplog.at_level(logging.WARNING, logger="camera.signing"):
+    with caplog.at_level(logging.WARNING, logger="infotrack.mavlink.signing"):
         assert load_signing_key(raw) == b"k" * 32
     assert not caplog.records
     phrase = tmp_path / "phrase.key"
     phrase.write_text("  correct horse battery \n")
     phrase.chmod(0o644)
-    with caplog.at_level(logging.WARNING, logger="camera.signing"):
+    with caplog.at_level(logging.WARNING, logger="infotrack.mavlink.signing"):
         assert load_signing_key(phrase) == hashlib.sha256(b"correct horse battery").digest()
     assert any("readable by others" in r.getMessage() for r in caplog.records)
     empty = tmp_path / "empty.key"

@@ -22,16 +22,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from camera.frame_wire import ENCODINGS, encode_frame, pack_header
-from companion.app.config import load_companion_config
-from companion.app.live import build_filter, build_motion, build_sensor, estimator_name
-from companion.app.tracker_loop import FrameTracker
+from companion.pipeline.builders import build_filter, build_motion, build_sensor, estimator_name
+from companion.pipeline.config import load_companion_config
+from companion.pipeline.tracker_loop import FrameTracker
 from companion.tracking.camera_sensor import CameraSensor
 from companion.tracking.filter import ParticleFilter
 from companion.tracking.particles import ParticleSet
 from companion.video.sources import SimStreamSource
 from flightsim.scenario import load_scenario
 from flightsim.sim import Simulation
+from infotrack.frame_wire import ENCODINGS, encode_frame, pack_header
 from tests.sitl.conftest import ROOT
 
 TARGET_NE = (-180.0, -20.0)  # parked under the initial loiter's camera track (demo scenario)

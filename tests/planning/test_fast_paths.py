@@ -8,10 +8,11 @@ import pytest
 
 from camera.geometry import CameraModel
 from companion.planning import grid_mixture as gm
-from companion.planning import rhc
+from companion.planning import kernels32, mixture
+from companion.planning.candidates import candidate_controls
 from companion.planning.pl_entropy import virtual_points
 from companion.planning.platform import CoordinatedTurn, PlatformState
-from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig, candidate_controls
+from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
 from companion.tracking.camera_sensor import CameraSensor
 from companion.tracking.entropy import virtual_particles
 from companion.tracking.motion import RandomWalk
@@ -45,8 +46,8 @@ def test_kernel_exponents_given_min_equal_numpy_reference():
     d_min = cKDTree(means).query(x, k=1)[0] ** 2
     got, ref = np.empty((70, 90), np.float32), np.empty((70, 90), np.float32)
     rmax = np.empty(70)
-    rhc._kernel_exponents32_given_min(x, means, 0.1, rhc.F32_EXP_CLIP, d_min, got)
-    rhc._kernel_exponents32_numpy(x, means, 0.1, rhc.F32_EXP_CLIP, ref, rmax)
+    kernels32.kernel_exponents32_given_min(x, means, 0.1, mixture.F32_EXP_CLIP, d_min, got)
+    kernels32.kernel_exponents32_numpy(x, means, 0.1, mixture.F32_EXP_CLIP, ref, rmax)
     assert np.isneginf(ref).any() and np.isfinite(ref).any()
     assert np.array_equal(np.isneginf(got), np.isneginf(ref))
     fin = np.isfinite(ref)
@@ -58,11 +59,11 @@ def test_kernel_exponents_given_min_equal_numpy_reference():
 def test_pruned_float32_product_equals_unpruned(product, monkeypatch):
     """Skipping the (point block, component block) pairs whose kernel entries are all clipped
     gives the unpruned values (up to float32 summation order), and some pairs are skipped."""
-    monkeypatch.setattr(rhc, "SMALL_PRODUCT", 1 << 40 if product == "compiled" else 0)
-    monkeypatch.setattr(rhc, "PRUNE_BLOCK", 40)
-    monkeypatch.setattr(rhc, "PRUNE_MIN_PAIRS", 0)
+    monkeypatch.setattr(mixture, "SMALL_PRODUCT", 1 << 40 if product == "compiled" else 0)
+    monkeypatch.setattr(mixture, "PRUNE_BLOCK", 40)
+    monkeypatch.setattr(mixture, "PRUNE_MIN_PAIRS", 0)
     skipped = []
-    real = rhc._kernel_exponents32_given_min
+    real = kernels32.kernel_exponents32_given_min
 
     def counting(x, means, *args):
         skipped.append(len(means))
@@ -81,10 +82,10 @@ def test_pruned_float32_product_equals_unpruned(product, monkeypatch):
             ]
         )
     )
-    w = np.where(w < math.exp(rhc.EXP_FLOOR), 0.0, w)
-    ref = rhc._dense_mixture32(x, means, 5.0, w, prune=False)
-    monkeypatch.setattr(rhc, "_kernel_exponents32_given_min", counting)
-    got = rhc._dense_mixture32(x, means, 5.0, w, prune=True)
+    w = np.where(w < math.exp(mixture.EXP_FLOOR), 0.0, w)
+    ref = mixture.dense_mixture32(x, means, 5.0, w, prune=False)
+    monkeypatch.setattr(kernels32, "kernel_exponents32_given_min", counting)
+    got = mixture.dense_mixture32(x, means, 5.0, w, prune=True)
     assert sum(skipped) < 0.8 * len(means) * len(skipped)  # blocks were pruned
     assert np.array_equal(np.isfinite(got), np.isfinite(ref))
     near = ref >= ref.max(axis=0)[None, :] - 25.0
@@ -105,7 +106,7 @@ def test_grid_mixture_within_its_error_bound():
             rng.uniform(0.0, 1.0, 1500),
         ]
     )
-    exact = RecedingHorizonPlanner._dense_kernel(x, means, var) @ w
+    exact = mixture.dense_kernel(x, means, var) @ w
     for p, h in [(gm.ORDER, gm.H_RATIO), (6, 0.25), (4, 0.2)]:
         q = gm.grid_mixture(x, means, var, w, h, p)
         bound = gm.error_bound(p, h)
@@ -134,10 +135,10 @@ def test_grid_mixture_numpy_loops_equal_compiled():
 def test_binned_plan_entropies_match_exact_path(monkeypatch):
     """The whole fast plan with the binned mixture forced at every step against the exact (float64)
     mixture, the same random numbers: every sampled step entropy within 1e-6 nats."""
-    monkeypatch.setattr(rhc, "_binned_is_cheaper", lambda *a: True)
+    monkeypatch.setattr(mixture, "binned_is_cheaper", lambda *a: True)
     used = []
-    real = rhc._binned_log_mixture
-    monkeypatch.setattr(rhc, "_binned_log_mixture", lambda *a: used.append(1) or real(*a))
+    real = mixture.binned_log_mixture
+    monkeypatch.setattr(mixture, "binned_log_mixture", lambda *a: used.append(1) or real(*a))
     rng = np.random.default_rng(15)
     pts = rng.normal([60.0, 40.0], [6.0, 3.0], (400, 2))
     lw = rng.normal(0.0, 0.3, 400)
@@ -158,9 +159,9 @@ def test_binned_plan_entropies_match_exact_path(monkeypatch):
 def test_binned_cost_model_keeps_small_clouds_dense():
     rng = np.random.default_rng(26)
     tight = rng.normal(0.0, [6.0, 3.0], (500, 2))
-    assert not rhc._binned_is_cheaper(tight, tight, 5.0, 200)
+    assert not mixture.binned_is_cheaper(tight, tight, 5.0, 200)
     big = rng.normal(0.0, [6.0, 3.0], (5000, 2))
-    assert rhc._binned_is_cheaper(big, big, 5.0, 20)
+    assert mixture.binned_is_cheaper(big, big, 5.0, 20)
 
 
 def test_blas_thread_limit_gives_the_same_plan():
@@ -180,7 +181,7 @@ def test_blas_thread_limit_gives_the_same_plan():
 
 
 def _pairs_within_reach_roll(x, means, reach):
-    """The earlier np.roll form of ``rhc._pairs_within_reach`` (reference)."""
+    """The earlier np.roll form of ``mixture.pairs_within_reach`` (reference)."""
     lo = np.minimum(x.min(axis=0), means.min(axis=0))
     ix = np.floor((x - lo) / reach).astype(np.int64)
     im = np.floor((means - lo) / reach).astype(np.int64)
@@ -201,4 +202,4 @@ def test_pair_count_equals_roll_reference(size):
     x = rng.uniform(0.0, 1.0, (500, 2)) * np.array(size)
     m = x + rng.normal(0.0, 2.0, x.shape)
     for reach in (5.0, 13.4):
-        assert rhc._pairs_within_reach(x, m, reach) == _pairs_within_reach_roll(x, m, reach)
+        assert mixture.pairs_within_reach(x, m, reach) == _pairs_within_reach_roll(x, m, reach)

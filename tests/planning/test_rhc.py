@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from camera.geometry import CameraModel, Pose
+from companion.planning.candidates import candidate_controls
+from companion.planning.mixture import log_mixture
 from companion.planning.pl_entropy import (
     entropy_columns,
     triangle_xlogx,
@@ -13,12 +15,8 @@ from companion.planning.pl_entropy import (
     triangulate,
 )
 from companion.planning.platform import CoordinatedTurn, PlatformState
-from companion.planning.rhc import (
-    RecedingHorizonPlanner,
-    RhcConfig,
-    candidate_controls,
-    cost_statistics,
-)
+from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
+from companion.planning.scoring import cost_statistics
 from companion.tracking.camera_sensor import CameraSensor
 from companion.tracking.motion import RandomWalk
 
@@ -87,8 +85,7 @@ def test_fast_mixture_matches_motion_reference(spread_m):
     x_old = rng.normal(0, spread_m, (300, 2))
     x_new = MOTION.sample(x_old, 1.0, rng)
     lw = rng.normal(0, 2, (300, 3))
-    pl = RecedingHorizonPlanner(CoordinatedTurn(0.2), MOTION, SENSOR)
-    fast = pl._mixture(x_new, x_old, lw, 1.0)
+    fast = log_mixture(x_new, x_old, lw, 1.0, MOTION)  # the planner's default: float32, binned
     for k in range(3):
         ref = MOTION.mixture_log_density(x_new, x_old, lw[:, k], 1.0, method="exact")
         assert np.allclose(fast[:, k], ref, atol=1e-5)
@@ -245,16 +242,16 @@ def test_compiled_entropy_backend_equals_numpy_reference():
 
 
 def test_compiled_kernel_exponents_equal_numpy_reference():
-    from companion.planning import rhc
+    from companion.planning import kernels32, mixture
 
-    assert rhc.numba is not None
+    assert kernels32.COMPILED  # numba is part of the test extra
     rng = np.random.default_rng(13)
     x = rng.normal(0.0, 20.0, (70, 2))
     means = rng.normal(0.0, 20.0, (90, 2))
     got, ref = np.empty((70, 90), np.float32), np.empty((70, 90), np.float32)
     gmax, rmax = np.empty(70), np.empty(70)
-    rhc._kernel_exponents32(x, means, 0.1, rhc.F32_EXP_CLIP, got, gmax)
-    rhc._kernel_exponents32_numpy(x, means, 0.1, rhc.F32_EXP_CLIP, ref, rmax)
+    kernels32.kernel_exponents32(x, means, 0.1, mixture.F32_EXP_CLIP, got, gmax)
+    kernels32.kernel_exponents32_numpy(x, means, 0.1, mixture.F32_EXP_CLIP, ref, rmax)
     assert np.isneginf(ref).any() and np.isfinite(ref).any()  # both sides of the clip
     assert np.array_equal(np.isneginf(got), np.isneginf(ref))
     fin = np.isfinite(ref)
@@ -267,10 +264,10 @@ def test_float32_mixture_matches_exact_where_it_matters(spread_m, product, monke
     """The float32 kernel against the float64 one: within 1e-5 in log wherever the value is within
     exp(-25) of the column's largest (the weights of the entropy); negligible or 0 below. Both
     float32 products: the compiled loop (small problems) and BLAS."""
-    from companion.planning import rhc
+    from companion.planning import mixture
 
-    monkeypatch.setattr(rhc, "SMALL_PRODUCT", 1 << 40 if product == "compiled" else 0)
-    monkeypatch.setattr(rhc, "DENSE32_BLOCK", 1 << 14)  # several row blocks
+    monkeypatch.setattr(mixture, "SMALL_PRODUCT", 1 << 40 if product == "compiled" else 0)
+    monkeypatch.setattr(mixture, "DENSE32_BLOCK", 1 << 14)  # several row blocks
     rng = np.random.default_rng(14)
     x_old = rng.normal(0, spread_m, (600, 2))
     x_new = MOTION.sample(x_old, 1.0, rng)
@@ -281,12 +278,8 @@ def test_float32_mixture_matches_exact_where_it_matters(spread_m, product, monke
             np.where(np.arange(600) < 5, 0.0, -60.0),  # five particles carry it all
         ]
     )
-    exact = RecedingHorizonPlanner(
-        CoordinatedTurn(0.2), MOTION, SENSOR, RhcConfig(mixture="exact")
-    )._mixture(x_new, x_old, lw, 1.0)
-    fast = RecedingHorizonPlanner(CoordinatedTurn(0.2), MOTION, SENSOR)._mixture(
-        x_new, x_old, lw, 1.0
-    )
+    exact = log_mixture(x_new, x_old, lw, 1.0, MOTION, "exact")
+    fast = log_mixture(x_new, x_old, lw, 1.0, MOTION, "float32")
     assert np.all(np.isfinite(exact))
     near = exact >= exact.max(axis=0)[None, :] - 25.0
     assert np.count_nonzero(~near) > 0
@@ -358,8 +351,8 @@ class RoadLike(RandomWalk):
 
 
 def test_components_memo_samples_as_the_motion_model_and_computes_once():
-    from camera.roads import Road, RoadNetwork
     from companion.tracking.motion import ComponentsMemo, RoadMotion
+    from infotrack.roads import Road, RoadNetwork
 
     road = RoadNetwork([Road(np.array([[-100.0, -80.0], [50.0, 60.0]]), direction="both")])
     motion = RoadMotion(road, 15.0, 5.0)

@@ -14,9 +14,9 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from companion.app.replay_inputs import clean_series, read_frames_csv
-from companion.app.scoring import read_jsonl
 from companion.cli import main
+from companion.pipeline.scoring import read_jsonl
+from companion.replay.inputs import clean_series, read_frames_csv
 
 from .conftest import SIM_S
 from .dataflash import tlog_to_dataflash
@@ -457,7 +457,7 @@ def test_frames_file_beside_the_video_is_the_default(
 def test_progress_line_only_on_a_terminal() -> None:
     import io
 
-    from companion.app.replay import Progress
+    from companion.replay.run import Progress
 
     class Tty(io.StringIO):
         def isatty(self) -> bool:

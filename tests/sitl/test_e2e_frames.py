@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 
 from camera.classify import ColourClassifier
-from camera.frame_wire import ENCODINGS, HEADER, FrameHeader, decode_payload, unpack_header
-from camera.frame_wire import _recv_exact as _exact
 from camera.geometry import Pose
-from camera.render import TargetAppearance
+from camera.target import TargetAppearance
 from flightsim.scenario import SCENARIOS_DIR, load_scenario
+from infotrack.frame_wire import ENCODINGS, HEADER, FrameHeader, decode_payload, unpack_header
+from infotrack.frame_wire import recv_exact as _exact
 
 from .conftest import free_port
 

@@ -17,8 +17,8 @@ import time
 import numpy as np
 import pytest
 
-from camera.geodesy import geodetic_to_ned
 from flightsim.scenario import load_scenario
+from infotrack.geodesy import geodetic_to_ned
 
 from .conftest import ROOT, command_long, free_port, mavlink, mavutil, recv
 
@@ -224,7 +224,7 @@ def test_protocols_over_udp_and_tcp(sitl) -> None:
 def test_signing_rejects_unsigned_and_wrongly_signed(sitl, tmp_path) -> None:
     key_file = tmp_path / "key.txt"
     key_file.write_text("a passphrase for the test\n")
-    from camera.signing import load_signing_key
+    from infotrack.mavlink.signing import load_signing_key
 
     key = load_signing_key(key_file)
     port = free_port()

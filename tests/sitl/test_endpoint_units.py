@@ -9,17 +9,17 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from camera.config import UserError
-from camera.signing import load_signing_key
-from flightsim.mavlink_endpoint import (
-    Link,
+from flightsim.mavlink.ardupilot import (
     arduplane_base_mode,
     euler_from_quaternion,
-    mavlink,
-    parse_link_url,
     quaternion_from_euler,
     read_attitude_target,
 )
+from flightsim.mavlink.common import mavlink
+from flightsim.mavlink.endpoint import parse_link_url
+from flightsim.mavlink.streams import Link
+from infotrack.config import UserError
+from infotrack.mavlink.signing import load_signing_key
 
 angles = st.floats(-1.4, 1.4)
 

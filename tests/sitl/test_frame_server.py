@@ -9,8 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
-from camera.frame_wire import HEADER, encode_frame, read_frame, unpack_header
 from flightsim.frame_server import FrameServer
+from infotrack.frame_wire import HEADER, encode_frame, read_frame, unpack_header
 
 
 def _image(seed: int, h: int = 48, w: int = 64) -> np.ndarray:

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from camera.roads import Road, RoadNetwork
 from companion.tracking.prior import uniform_prior
+from infotrack.roads import Road, RoadNetwork
 
 ROADS = RoadNetwork([Road(np.array([[-500.0, 20.0], [500.0, 20.0]]), False, "both", 6.0)], 10.0)
 
@@ -35,9 +35,9 @@ def test_road_prior_of_a_box_away_from_every_road_is_an_error():
 
 def test_live_filter_with_too_thin_a_road_corridor_is_a_user_error(monkeypatch):
     import companion.tracking.prior as prior_mod
-    from camera.config import UserError
-    from companion.app.config import companion_config
-    from companion.app.live import build_filter, build_motion
+    from companion.pipeline.builders import build_filter, build_motion
+    from companion.pipeline.config import companion_config
+    from infotrack.config import UserError
 
     cfg = companion_config(
         {

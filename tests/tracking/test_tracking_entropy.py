@@ -230,8 +230,8 @@ def test_paired_cubature_kernel_agrees_with_the_reference(seed: int) -> None:
     """The fast kernel (each pair's Gaussian once, by the nodes' symmetry) against the reference
     (one per source, destination and node): spread search clouds, two modes in 1-D and 2-D,
     and a two-way road's components (two per particle)."""
-    from camera.roads import Road, RoadNetwork
     from companion.tracking.motion import RoadMotion
+    from infotrack.roads import Road, RoadNetwork
 
     cases = []
     pf, _ = spread_case(300, seed)
@@ -260,8 +260,8 @@ def test_paired_cubature_kernel_agrees_with_the_reference(seed: int) -> None:
 def test_quadrature_with_the_road_model_matches_brute_force() -> None:
     """Eq. (16) components (two-way road: a two-mode prediction) through the grid and the
     cubature paths, against a brute-force 0.25 m quadrature of (13) with the exact mixture."""
-    from camera.roads import Road, RoadNetwork
     from companion.tracking.motion import RoadMotion
+    from infotrack.roads import Road, RoadNetwork
 
     net = RoadNetwork([Road(np.array([[0.0, 0.0], [200.0, 0.0]]), direction="both")], 10.0)
     m = RoadMotion(net, 15.0, 5.0)

@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from camera.roads import Road, RoadNetwork
 from companion.tracking.filter import ParticleFilter
 from companion.tracking.motion import RandomWalk, RoadMotion
 from companion.tracking.particles import ParticleSet
 from companion.tracking.resampling import SCHEMES, EssPolicy, resample
 from companion.tracking.sensors import FootprintSensor, LinearGaussian
+from infotrack.roads import Road, RoadNetwork
 
 # --------------------------------------------------------------------------- particle set
 

@@ -1,0 +1,1 @@
+"""`companion experiment` (the paper's simulations, the pass study) and `companion campaign`."""

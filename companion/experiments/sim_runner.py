@@ -1,0 +1,360 @@
+"""The lockstep runs of Simulations 2-4: one seeded run of one controller against
+``flightsim.Simulation`` (``run_one``), and every controller over paired seeds
+(``run_experiment``).
+
+Simulation 3's sensor is bearing-only by default (``measurement="azimuth"``, one ground-plane
+angle, see ``tracking.camera_sensor``): the simulator's eq. (18) model decides whether the target
+is seen (footprint, P_miss) and the azimuth of a detection is the true one plus the sensor's
+Gaussian noise, drawn from the run's own seeded stream (``model_azimuth``). With
+``fidelity="full"`` the observations come from rendered frames (``FullFidelityDetector``).
+
+flightsim is imported lazily inside the runners (companion never depends on it otherwise).
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+from typing import Any
+
+import numpy as np
+
+from companion.experiments.sim import ControllerSpec, ExperimentSpec
+from companion.experiments.stats import (
+    APPROACH_METRICS,
+    METRICS,
+    RunLog,
+    approach_metrics,
+    paired_difference,
+    run_metrics,
+)
+from companion.planning.platform import CoordinatedTurn, PlatformState, bank_angle
+from companion.planning.proportional import ProportionalController
+from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
+from companion.tracking.camera_sensor import CameraSensor, ground_azimuth, wrap_angle
+from companion.tracking.filter import ParticleFilter
+from companion.tracking.motion import RandomWalk, RoadMotion
+from companion.tracking.prior import uniform_prior
+from infotrack.config import UserError
+
+GUIDED = 15
+U_MAX = 0.2  # Table 2
+ENTROPY_ESTIMATOR = "piecewise-linear"  # the paper's
+SNAPSHOTS = {"sim2": (6, 18, 34), "sim3": (), "sim4": (4, 20, 40)}
+
+
+def _scenario_for(
+    name: str,
+    fidelity: str,
+    duration_s: float | None,
+    overrides: dict[str, dict[str, Any]] | None = None,
+) -> Any:
+    """The bundled scenario set up for a lockstep run; ``overrides``: section -> keys replaced
+    (for example ``{"initial": {"east_m": 20.0}}``), validated as the scenario file's own."""
+    from flightsim.scenario import load_scenario, scenario_from_dict
+
+    base = load_scenario(name)
+    raw = copy.deepcopy(base.raw)
+    for section, keys in (overrides or {}).items():
+        raw.setdefault(section, {}).update(keys)
+    raw.setdefault("camera", {})["rate_hz"] = 1.0 / float(raw["rates"]["control_dt_s"])
+    raw.setdefault("aircraft", {})["vehicle"] = "jsbsim" if fidelity == "full" else "kinematic"
+    if duration_s is not None:
+        raw["duration_s"] = float(duration_s)
+    return scenario_from_dict(raw, base.path)
+
+
+def _motion_for(scenario: Any, sim: Any) -> Any:
+    """The companion's eq. (16) model. The paper's road target has a known nominal velocity, so a
+    "both"-way road gets the travel direction the truth drew for this seed (a position-only state
+    cannot carry a direction: with "both" every step would re-draw it, a diffusion along the road).
+    """
+    t = scenario.target
+    if t.motion == "road":
+        from infotrack.roads import Road, RoadNetwork
+
+        net = scenario.roads
+        roads = [
+            Road(
+                r.points,
+                r.closed,
+                "forward" if sim.target.road_sign(i) > 0 else "backward",
+                r.width_m,
+            )
+            for i, r in enumerate(net.roads)
+        ]
+        return RoadMotion(RoadNetwork(roads, net.capture_m), t.v_nom_mps, t.random_var_m2_per_s)
+    return RandomWalk(var_per_s=t.random_var_m2_per_s)
+
+
+class FullFidelityDetector:
+    """Rendered frames -> colour classifier -> the highest-scoring bearing (or None); with
+    ``measurement="azimuth"`` the ground-plane azimuth (1,) of that blob's centroid, its pixel
+    ray meeting the flat ground."""
+
+    def __init__(self, sim: Any, measurement: str = "bearing2") -> None:
+        self.measurement = measurement
+        from camera.classify import ColourClassifier
+
+        target = getattr(sim.renderer, "target", None)
+        self.classifier = ColourClassifier.from_config(
+            sim.scenario.raw.get("classifier"), "classifier", target
+        )
+        self.camera = sim.scenario.camera
+
+    def __call__(self, frame: Any) -> np.ndarray | None:
+        dets = self.classifier.detect(
+            frame.image, self.camera, self.camera.viewing_range(frame.pose)
+        )
+        if not dets:
+            return None
+        best = max(dets, key=lambda d: d.score)
+        if self.measurement != "azimuth":
+            return np.asarray(best.bearing, float)
+        ground, ok = self.camera.back_project(frame.pose, np.asarray(best.centroid_px)[None, :])
+        if not ok[0]:
+            return None
+        return ground_azimuth(frame.pose.position_ned, ground[:1, :2])
+
+
+def model_azimuth(
+    sensor: CameraSensor, pose: Any, target_ne: np.ndarray, normal: float
+) -> np.ndarray:
+    """The azimuth observation (1,) of a detection the simulator's eq. (18) model made (its
+    footprint test and P_miss draw decided that the target was seen): the true ground-plane
+    azimuth from the camera pose to the target plus ``sigma * normal`` (a standard normal draw),
+    wrapped into (-pi, pi], i.e. the azimuth sensor model's own draw given a detection."""
+    az = ground_azimuth(pose.position_ned, target_ne)
+    return wrap_angle(az + sensor.sigma * normal)
+
+
+def run_one(
+    spec: ExperimentSpec,
+    controller: ControllerSpec,
+    seed: int,
+    *,
+    n_particles: int = 500,
+    fidelity: str = "paper",
+    duration_s: float | None = None,
+    snapshot_steps: tuple[int, ...] = (),
+    road_prior: bool = False,
+    scenario_overrides: dict[str, dict[str, Any]] | None = None,
+) -> tuple[RunLog, dict[str, Any]]:
+    """One seeded run of one controller; returns the step log and its metrics. ``road_prior``:
+    the prior box restricted to the road corridor (the scenario's target is a road vehicle);
+    ``scenario_overrides``: see ``_scenario_for``."""
+    from flightsim.sim import Simulation
+
+    scenario = _scenario_for(spec.scenario, fidelity, duration_s, scenario_overrides)
+    dt = float(scenario.rates.control_dt_s)
+    camera_kind = "rendered" if fidelity == "full" else "model"
+    vehicle_kind = "jsbsim" if fidelity == "full" else "kinematic"
+    sim = Simulation(scenario, vehicle=vehicle_kind, camera=camera_kind)
+    sim.reset(seed)
+    if not sim.autopilot.set_mode(GUIDED):
+        raise UserError("the simulator refused GUIDED mode")
+    detector = FullFidelityDetector(sim, spec.measurement) if fidelity == "full" else None
+    ss = np.random.SeedSequence([seed, 7919])
+    # spawning a 4th child leaves the first three as they were with spawn(3)
+    pf_ss, plan_ss, prior_ss, obs_ss = ss.spawn(4)
+    obs_rng = np.random.default_rng(obs_ss)  # azimuth noise of the truth's detections
+    motion = _motion_for(scenario, sim)
+    sensor = CameraSensor(
+        scenario.camera,
+        scenario.sensor.p_miss,
+        scenario.sensor.bearing_sigma_rad,
+        measurement=spec.measurement,
+    )
+    half = np.asarray(spec.prior_half_extent_m, float)
+    prior_rng = np.random.default_rng(prior_ss)
+    if spec.prior_centre == "target":
+        # a correct prior: the box is placed so that the truth start is uniform inside it
+        centre = np.asarray(scenario.target.start_ne, float) + prior_rng.uniform(-half, half)
+    else:
+        centre = np.zeros(2)
+    try:
+        prior = uniform_prior(
+            prior_rng, centre, half, n_particles, scenario.roads if road_prior else None
+        )
+    except ValueError as exc:
+        raise UserError(str(exc)) from None
+    pf = ParticleFilter.from_prior(motion, np.random.default_rng(pf_ss), prior)
+    plan_rng = np.random.default_rng(plan_ss)
+    platform = CoordinatedTurn(U_MAX)
+    planner = None
+    if controller.kind == "rhc":
+        planner = RecedingHorizonPlanner(platform, motion, sensor, controller.rhc)
+    prop = ProportionalController(controller.gain_per_s, U_MAX)
+    predictor = None
+    if spec.predict_proportional:
+        predictor = RecedingHorizonPlanner(
+            platform, motion, sensor, RhcConfig(n_u=1, n_c=1, horizon_steps=spec.cost_horizon_steps)
+        )
+    log = RunLog()
+    done = False
+    k = 0
+    while not done:
+        vs = sim.vehicle_state()
+        state = PlatformState(
+            float(vs.position_ned[0]),
+            float(vs.position_ned[1]),
+            float(vs.yaw),
+            float(vs.airspeed_mps),
+            float(vs.altitude_m),
+        )
+        log.state_before.append([state.north_m, state.east_m, state.yaw])
+        ps = pf.particles
+        pred_cost, pred_bound = math.nan, math.nan
+        plan = None
+        if planner is not None:
+            plan = planner.plan(state, ps.positions, ps.log_weights, plan_rng)
+            u = plan.u
+            pred_cost, pred_bound = (
+                float(plan.cost_mean[plan.best]),
+                float(plan.cost_bound[plan.best]),
+            )
+        elif controller.kind == "straight":  # wings level: the reference passes of sim3-passes
+            u = 0.0
+        else:
+            u = prop.control_from_particles(state, ps.positions, ps.log_weights)
+            if predictor is not None:
+                seq = _proportional_sequence(state, prop, platform, pf.estimate()[0], predictor)
+                ev = predictor.evaluate(
+                    state, ps.positions, ps.log_weights, seq[None, :], plan_rng, 20
+                )
+                pred_cost = float(ev.costs.mean())
+                pred_bound = float(3.0 * ev.costs.std() / math.sqrt(ev.costs.shape[1] - 1))
+        if k in snapshot_steps:
+            snap: dict[str, Any] = {
+                "step": k,
+                "uav_ne": [state.north_m, state.east_m],
+                "footprint": scenario.camera.footprint(vs.pose()).polygon.tolist(),
+                "target_ne": sim.target_truth().position_ne.tolist(),
+                "particles": ps.positions.tolist(),
+                "weights": ps.weights().tolist(),
+            }
+            if plan is not None:
+                snap["plan"] = plan.summary()
+                snap["planned_path"] = np.stack(
+                    [plan.rollout.north[plan.best], plan.rollout.east[plan.best]], axis=1
+                ).tolist()
+            log.snapshots.append(snap)
+        res = sim.step(float(bank_angle(state.speed_mps, u)))
+        done = bool(res.terminated)
+        pf.predict(dt)
+        z = None
+        pose = res.state.pose()
+        if res.frames:
+            frame = res.frames[-1]
+            pose = frame.pose
+            if detector is not None:
+                z = detector(frame)
+            elif spec.measurement == "azimuth":
+                # detected or not from the simulator's eq. (18) draw (footprint, P_miss); the
+                # azimuth noise from the run's own seeded stream, one draw per frame, seen or not
+                normal = float(obs_rng.standard_normal())
+                if frame.detections:
+                    target_ne = sim.target_truth(frame.time_s).position_ne
+                    z = model_azimuth(sensor, pose, target_ne, normal)
+            elif frame.detections:
+                z = np.asarray(frame.detections[0], float)
+            pf.update(sensor.at(pose), z)
+        truth = res.truth.position_ne
+        log.time_s.append(float(res.time_s))
+        log.uav_ne.append([float(pose.position_ned[0]), float(pose.position_ned[1])])
+        log.target_ne.append([float(truth[0]), float(truth[1])])
+        log.estimate_ne.append(pf.estimate()[0].tolist())
+        log.entropy.append(float(pf.entropy(ENTROPY_ESTIMATOR)))
+        log.detected.append(z is not None)
+        log.in_footprint.append(bool(scenario.camera.in_footprint(pose, truth[None, :])[0]))
+        log.u.append(float(u))
+        log.predicted_cost.append(pred_cost)
+        log.predicted_bound.append(pred_bound)
+        k += 1
+    metrics = run_metrics(log, spec.cost_horizon_steps, dt)
+    if spec.approach_metrics:
+        metrics.update(approach_metrics(log, dt))
+    return log, metrics
+
+
+def _proportional_sequence(
+    state: PlatformState,
+    prop: ProportionalController,
+    platform: CoordinatedTurn,
+    aim: np.ndarray,
+    predictor: RecedingHorizonPlanner,
+) -> np.ndarray:
+    """The turn rates the proportional law would command over the horizon toward a fixed aim
+    point (the current estimate), for the predicted-cost curve of Figure 6."""
+    cfg = predictor.config
+    s, seq = state, []
+    for _ in range(cfg.horizon_steps):
+        u = prop.control(s, aim)
+        seq.append(u)
+        s = platform.step(s, u, cfg.dt_s)
+    return np.asarray(seq)
+
+
+def _mean_or_none(values: list[float | None]) -> float | None:
+    v = [x for x in values if x is not None]
+    return float(np.mean(v)) if v else None
+
+
+def run_experiment(
+    spec: ExperimentSpec,
+    seeds: list[int],
+    *,
+    n_particles: int = 500,
+    fidelity: str = "paper",
+    duration_s: float | None = None,
+    on_step: Any = None,
+    road_prior: bool = False,
+) -> tuple[dict[str, Any], dict[str, list[RunLog]]]:
+    """Every controller on every seed (paired: same seeds); the issue's JSON and the logs."""
+    logs: dict[str, list[RunLog]] = {}
+    controllers: dict[str, Any] = {}
+    for ctrl in spec.controllers:
+        per_seed, runs = [], []
+        for i, seed in enumerate(seeds):
+            log, metrics = run_one(
+                spec,
+                ctrl,
+                seed,
+                n_particles=n_particles,
+                fidelity=fidelity,
+                duration_s=duration_s,
+                snapshot_steps=SNAPSHOTS.get(spec.name, ()) if i == 0 else (),
+                road_prior=road_prior,
+            )
+            if on_step is not None:
+                for k in range(len(log.time_s)):
+                    on_step({"controller": ctrl.name, "seed": seed, "step": k, **log.step_dict(k)})
+            per_seed.append({"seed": seed, **metrics})
+            runs.append(log)
+        names = METRICS + (APPROACH_METRICS if spec.approach_metrics else ())
+        summary = {m: _mean_or_none([r[m] for r in per_seed]) for m in names}
+        summary["seeds_without_detection"] = sum(
+            r["time_to_first_detection_s"] is None for r in per_seed
+        )
+        summary["per_seed"] = per_seed
+        controllers[ctrl.name] = summary
+        logs[ctrl.name] = runs
+    paired = None
+    if spec.paired_metric is not None and len(spec.controllers) == 2:
+        a, b = spec.controllers[0].name, spec.controllers[1].name
+        va = [r[spec.paired_metric] for r in controllers[a]["per_seed"]]
+        vb = [r[spec.paired_metric] for r in controllers[b]["per_seed"]]
+        paired = {"metric": spec.paired_metric, "a": a, "b": b, **paired_difference(va, vb)}
+        mb = float(np.mean(vb))
+        paired["ratio_a_over_b"] = float(np.mean(va)) / mb if mb else None
+    out: dict[str, Any] = {"controllers": controllers, "paired": paired}
+    if spec.approach_metrics and paired is not None:
+        a, b = paired["a"], paired["b"]
+        out["paired_approach"] = {
+            m: paired_difference(
+                [r[m] for r in controllers[a]["per_seed"]],
+                [r[m] for r in controllers[b]["per_seed"]],
+            )
+            for m in APPROACH_METRICS
+        }
+    return out, logs

@@ -1,0 +1,1 @@
+"""`companion run`: the live application (bundled sim or a real autopilot), and `make demo`."""

@@ -1,0 +1,239 @@
+"""`make demo`: the bundled simulator and the companion as two real processes over 127.0.0.1.
+
+Starts `flightsim run configs/scenarios/demo.toml` (MAVLink on UDP, frames on TCP) and
+`companion run --connect udpin:... --video sim://... --engage`, flies ``duration`` seconds of sim
+time at ``speedup``, stops both by PID with bounded waits, scores the companion's estimates against
+the simulator's truth.jsonl and writes ``out/demo/summary.json`` beside the plots, the overlay
+video and both tlogs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from companion.pipeline.config import load_companion_config
+from companion.pipeline.scoring import read_jsonl, score_run
+from infotrack.bundled import CONFIGS_DIR, SCENARIOS_DIR
+from infotrack.config import UserError
+from infotrack.runlog import make_run_dir, versions, write_json
+
+SCENARIO = SCENARIOS_DIR / "demo.toml"
+
+
+def free_port(kind: int) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Child:
+    """A child process with its log file, stopped by its own PID."""
+
+    def __init__(self, name: str, cmd: list[str], log_path: Path) -> None:
+        self.name = name
+        self.log_path = log_path
+        self._log = log_path.open("w")
+        self.proc = subprocess.Popen(
+            cmd, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+        )
+
+    def wait(self, timeout_s: float) -> int | None:
+        try:
+            return self.proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            return None
+
+    def stop(self, timeout_s: float = 20.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            if self.wait(timeout_s) is None:
+                self.proc.kill()
+                self.proc.wait(timeout=10)
+        self._log.close()
+        return self.proc.returncode
+
+    def tail(self, n: int = 5) -> str:
+        self._log.flush()
+        return "\n".join(self.log_path.read_text().splitlines()[-n:])
+
+
+def run_demo(out: Path, duration_s: float, speedup: float, scenario: Path, seed: int) -> dict:
+    out = make_run_dir(out)
+    for sub in ("sim", "companion"):
+        shutil.rmtree(out / sub, ignore_errors=True)
+    mav_port, video_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
+    py = sys.executable
+    # the companion starts first and waits for the sim's heartbeat, so its prior (and its clock
+    # of the flight) starts with the sim's, not a start-up delay later
+    comp = Child(
+        "companion",
+        [
+            py,
+            "-m",
+            "companion",
+            "run",
+            "--connect",
+            f"udpin:127.0.0.1:{mav_port}",
+            "--video",
+            f"sim://127.0.0.1:{video_port}",
+            "--config",
+            str(scenario),
+            "--engage",
+            "--out",
+            str(out / "companion"),
+            "--duration",
+            str(duration_s),
+            "--seed",
+            str(seed),
+        ],
+        out / "companion.log",
+    )
+    wall0 = time.monotonic()
+    sim = None
+    try:
+        sim = Child(
+            "flightsim",
+            [
+                py,
+                "-m",
+                "flightsim",
+                "run",
+                str(scenario),
+                "--speedup",
+                str(speedup),
+                "--duration",
+                str(duration_s + 15.0),
+                "--out",
+                str(out / "sim"),
+                "--mavlink",
+                f"udpout:127.0.0.1:{mav_port}",
+                "--video-port",
+                str(video_port),
+                "--seed",
+                str(seed),
+            ],
+            out / "flightsim.log",
+        )
+        ready = out / "sim" / "endpoints.json"
+        deadline = time.monotonic() + 60
+        while not (ready.is_file() and ready.read_text().endswith("\n")):
+            if sim.proc.poll() is not None or time.monotonic() > deadline:
+                raise UserError(f"flightsim run did not start:\n{sim.tail()}")
+            time.sleep(0.1)
+        budget = duration_s / speedup * 3.0 + 120.0
+        rc = comp.wait(budget)
+        if rc is None:
+            raise UserError(f"companion run did not finish within {budget:.0f} s wall")
+        if rc != 0:
+            raise UserError(f"companion run failed (exit {rc}):\n{comp.tail()}")
+    finally:
+        comp.stop()
+        if sim is not None:
+            sim.stop()
+    wall_s = time.monotonic() - wall0
+    return summarise(out, scenario, duration_s, speedup, seed, wall_s)
+
+
+def summarise(
+    out: Path, scenario: Path, duration_s: float, speedup: float, seed: int, wall_s: float
+) -> dict:
+    cfg = load_companion_config(scenario)
+    comp = json.loads((out / "companion" / "summary.json").read_text())
+    steps = read_jsonl(out / "companion" / "steps.jsonl")
+    truth = read_jsonl(out / "sim" / "truth.jsonl")
+    score = score_run(steps, truth, cfg.camera)
+    summary = {
+        "command": "make demo",
+        "scenario": str(
+            scenario.relative_to(CONFIGS_DIR.parent)
+            if scenario.is_relative_to(CONFIGS_DIR.parent)
+            else scenario
+        ),
+        "seed": seed,
+        "speedup": speedup,
+        "sim_duration_s": comp["autopilot_time_s"],
+        "requested_duration_s": duration_s,
+        "wall_s": wall_s,
+        "detections": comp["detections"],
+        "frames_processed": comp["frames_processed"],
+        "frames_dropped": comp["frames_dropped"],
+        "time_to_first_detection_s": comp["time_to_first_detection_s"],
+        "fraction_time_target_in_footprint": score["fraction_time_target_in_footprint"],
+        "rms_position_error_m_after_acquisition": score["rms_position_error_m_after_acquisition"],
+        "mean_entropy": comp["mean_entropy"],
+        "setpoints_sent": comp["setpoints_sent"],
+        "setpoint_rate_hz": comp["setpoint_rate_hz"],
+        "plan_ms_p50": comp["plan_ms_p50"],
+        "plan_ms_p95": comp["plan_ms_p95"],
+        "frame_to_update_ms_p95": comp["frame_to_update_ms_p95"],
+        "score": score,
+        "companion": {
+            k: comp[k]
+            for k in (
+                "engagement_history",
+                "handed_back",
+                "reseeds",
+                "filter_recoveries",
+                "frames_no_pose",
+                "airspeed_commands_sent",
+                "airspeed_commanded_mps",
+            )
+        },
+        "config": cfg.raw,
+        "versions": versions(),
+        "files": {
+            "track_plot": "companion/track.png",
+            "cost_plot": "companion/costs.png",
+            "overlay_video": "companion/overlay.mp4",
+            "steps": "companion/steps.jsonl",
+            "sim_tlog": "sim/flight.tlog",
+            "companion_tlog": "companion/companion.tlog",
+            "truth": "sim/truth.jsonl",
+        },
+    }
+    write_json(out / "summary.json", summary)
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m companion.demo", description=__doc__)
+    p.add_argument("--out", default="out/demo")
+    p.add_argument("--duration", type=float, default=180.0, help="sim seconds to fly")
+    p.add_argument("--speedup", type=float, default=1.0, help="sim seconds per wall second")
+    p.add_argument("--scenario", default=str(SCENARIO))
+    p.add_argument("--seed", type=int, default=7)
+    args = p.parse_args(argv)
+    try:
+        s = run_demo(Path(args.out), args.duration, args.speedup, Path(args.scenario), args.seed)
+    except UserError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    keys = (
+        "sim_duration_s",
+        "wall_s",
+        "detections",
+        "time_to_first_detection_s",
+        "fraction_time_target_in_footprint",
+        "rms_position_error_m_after_acquisition",
+        "setpoint_rate_hz",
+        "plan_ms_p50",
+        "frame_to_update_ms_p95",
+    )
+    for k in keys:
+        v = s[k]
+        print(f"  {k:40s} {v:.3f}" if isinstance(v, float) else f"  {k:40s} {v}")
+    out = Path(args.out)
+    print(
+        f"demo: summary {out / 'summary.json'}; plots {out / 'companion' / 'track.png'}, "
+        f"{out / 'companion' / 'costs.png'}; video {out / 'companion' / 'overlay.mp4'}; "
+        f"tlog {out / 'sim' / 'flight.tlog'}"
+    )
+    return 0

@@ -1,0 +1,178 @@
+"""The planner of `companion run` in its own process, so frames never wait for a plan.
+
+``PlanController`` is the control law of ``[planner]`` (RHC or proportional); ``PlannerWorker``
+runs it in a spawned child process and answers one request at a time.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import queue
+import signal
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from companion.pipeline.config import CompanionConfig
+from companion.planning.platform import CoordinatedTurn, PlatformState
+from companion.planning.proportional import ProportionalController
+from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
+from companion.tracking.camera_sensor import CameraSensor
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    time_s: float
+    state: PlatformState
+    positions: np.ndarray
+    log_weights: np.ndarray
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    time_s: float
+    sequence: np.ndarray
+    speed_mps: float
+    plan_ms: float
+    summary: dict[str, Any]
+    path_ne: list
+
+
+class PlanController:
+    """The control law of ``[planner]`` (RHC or proportional) with its own generator: what the
+    planner process runs for each request."""
+
+    def __init__(self, cfg: CompanionConfig, motion, sensor: CameraSensor, rng) -> None:
+        p = cfg.planner
+        self.platform = CoordinatedTurn(p["u_max_rad_s"])
+        self.rng = rng
+        self.planner = None
+        if p["controller"] == "rhc":
+            rhc = RhcConfig(
+                n_u=p["n_u"],
+                n_c=p["n_c"],
+                horizon_steps=p["horizon_steps"],
+                dt_s=p["dt_s"],
+                n_samples=p["n_samples"],
+                mode=p["mode"],
+                tie_break=p["tie_break"],
+            )
+            self.planner = RecedingHorizonPlanner(self.platform, motion, sensor, rhc)
+        self.prop = ProportionalController(p["gain_per_s"], p["u_max_rad_s"])
+
+    def __call__(self, req: PlanRequest) -> PlanResult:
+        t0 = time.perf_counter()
+        if self.planner is not None:
+            plan = self.planner.plan(req.state, req.positions, req.log_weights, self.rng)
+            path = np.stack(
+                [plan.rollout.north[plan.best], plan.rollout.east[plan.best]], axis=1
+            ).tolist()
+            seq, summary = np.asarray(plan.sequence, float), plan.summary()
+        else:
+            u = self.prop.control_from_particles(req.state, req.positions, req.log_weights)
+            seq, summary, path = np.array([u]), {"sequence": [u]}, []
+        ms = (time.perf_counter() - t0) * 1e3
+        return PlanResult(req.time_s, seq, req.state.speed_mps, ms, summary, path)
+
+
+def _serve_plans(controller: PlanController, requests: Any, results: Any, parent: int) -> None:
+    """The planner process: answer requests until told to stop (None) or the parent is gone.
+    Signals meant for the companion (Ctrl-C to the terminal's group, SIGUSR1) are ignored here."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGUSR1, signal.SIG_IGN)
+    while os.getppid() == parent:
+        try:
+            req = requests.get(timeout=0.5)
+        except queue.Empty:
+            continue
+        if req is None:
+            return
+        try:
+            results.put(controller(req))
+        except Exception as exc:  # a planner fault must not stop tracking
+            results.put(f"{type(exc).__name__}: {exc}")
+
+
+class PlannerWorker:
+    """Runs the controller in its own process, so that frames never wait for a plan (a thread
+    would share the interpreter lock with the frame path: a plan doubled the frame latency).
+    A request made while the previous one is still being planned is skipped."""
+
+    def __init__(self, cfg: CompanionConfig, motion, sensor: CameraSensor, rng) -> None:
+        ctx = multiprocessing.get_context("spawn")  # no fork of a process with live threads
+        self._in = ctx.Queue(maxsize=1)
+        self._out = ctx.Queue()
+        self._pending = 0  # requests submitted and not yet answered
+        self.failures = 0
+        self.restarts = 0
+        self._ctx = ctx
+        self._controller = PlanController(cfg, motion, sensor, rng)
+        self._proc = self._start()
+
+    def _start(self) -> Any:
+        proc = self._ctx.Process(
+            target=_serve_plans,
+            args=(self._controller, self._in, self._out, os.getpid()),
+            name="infotrack-planner",
+            daemon=True,
+        )
+        proc.start()
+        return proc
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid
+
+    def submit(self, req: PlanRequest) -> bool:
+        """Queue a request; False (skipped) while the previous one is still being planned. A
+        planner process that died (killed, out of memory) is counted and started again."""
+        if not self._proc.is_alive():
+            log.warning(
+                "planner process %s ended (exit %s): restarting", self.pid, self._proc.exitcode
+            )
+            self.restarts += 1
+            self._pending = 0
+            self._proc = self._start()
+        if self._pending >= 1:
+            return False
+        try:
+            self._in.put_nowait(req)
+        except queue.Full:
+            return False
+        self._pending += 1
+        return True
+
+    def poll(self) -> list[PlanResult]:
+        """The plans finished since the last call (failures are counted and logged)."""
+        out: list[PlanResult] = []
+        while True:
+            try:
+                item = self._out.get_nowait()
+            except queue.Empty:
+                return out
+            self._pending = max(0, self._pending - 1)
+            if isinstance(item, str):
+                self.failures += 1
+                log.warning("planner failed: %s", item)
+            else:
+                out.append(item)
+
+    def close(self) -> None:
+        """Stop the planner process (bounded wait, then terminate)."""
+        try:
+            self._in.put(None, timeout=1.0)
+        except (queue.Full, OSError, ValueError):
+            pass
+        self._proc.join(timeout=5.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+        for q in (self._in, self._out):
+            q.cancel_join_thread()
+            q.close()

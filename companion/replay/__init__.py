@@ -1,0 +1,1 @@
+"""`companion replay`: post-processed tracking of recorded video and telemetry."""

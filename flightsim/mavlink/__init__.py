@@ -1,0 +1,1 @@
+"""The simulator's ArduPlane-compatible MAVLink endpoint (flightsim.mavlink.endpoint)."""
