@@ -46,7 +46,7 @@ def spread_filter(n: int, seed: int) -> ParticleFilter:
     """Uniform prior, then 20 steps of 'looked, saw nothing' under a sweeping footprint."""
     rng = np.random.default_rng([seed, n, 1])
     pf = ParticleFilter.from_prior(
-        RandomWalk(var_per_s=VAR_M2_PER_S, dim=2), rng, rng.uniform(0.0, AREA_M, (n, 2))
+        RandomWalk(var_per_s=VAR_M2_PER_S, dim=2), rng.uniform(0.0, AREA_M, (n, 2)), rng
     )
     for k in range(20):
         centre = np.array([40.0 + 16.0 * k, 0.5 * AREA_M])
@@ -54,7 +54,7 @@ def spread_filter(n: int, seed: int) -> ParticleFilter:
         def inside(x: np.ndarray, c: np.ndarray = centre) -> np.ndarray:
             return np.sum((x - c) ** 2, axis=1) <= FOOTPRINT_RADIUS_M**2
 
-        sensor = FootprintSensor(LinearGaussian(2.5**2, 2), inside, 0.1)
+        sensor = FootprintSensor(LinearGaussian(2.5**2), inside, 0.1)
         pf.predict(1.0)
         pf.update(sensor, None)
     return pf
@@ -65,9 +65,9 @@ def tight_filter(n: int, seed: int) -> ParticleFilter:
     rng = np.random.default_rng([seed, n, 2])
     truth = np.array([200.0, 200.0])
     pf = ParticleFilter.from_prior(
-        RandomWalk(var_per_s=VAR_M2_PER_S, dim=2), rng, truth + 10.0 * rng.standard_normal((n, 2))
+        RandomWalk(var_per_s=VAR_M2_PER_S, dim=2), truth + 10.0 * rng.standard_normal((n, 2)), rng
     )
-    sensor = LinearGaussian(2.5**2, 2)
+    sensor = LinearGaussian(2.5**2)
     for _ in range(20):
         truth = truth + np.sqrt(VAR_M2_PER_S) * rng.standard_normal(2)
         pf.predict(1.0)

@@ -41,7 +41,7 @@ def add_parser(subparsers: Any) -> None:
             "frames.csv) to --out. Stops after --duration sim seconds, or on Ctrl-C / SIGTERM."
         ),
     )
-    p.add_argument("scenario", help="scenario TOML file (configs/scenarios/*.toml)")
+    p.add_argument("scenario", help="scenario TOML file or bundled name (demo, paper-sim2, ...)")
     p.add_argument(
         "--mavlink",
         action="extend",

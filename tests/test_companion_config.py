@@ -40,6 +40,14 @@ def test_bundled_scenarios_load():
         assert cfg.camera.width > 0
 
 
+def test_a_bundled_name_loads_from_any_folder(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    cfg = load_companion_config("demo")
+    assert cfg.path == ROOT / "configs" / "scenarios" / "demo.toml"
+    with pytest.raises(ConfigError, match="no-such-scenario"):
+        load_companion_config("no-such-scenario")
+
+
 @pytest.mark.parametrize(
     "raw, fragment",
     [

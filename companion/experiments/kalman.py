@@ -100,12 +100,12 @@ def kalman_trial(cfg: KalmanConfig, n: int, trial: int) -> tuple[np.ndarray, flo
     rng = np.random.default_rng([cfg.seed, trial, n])
     d = cfg.dim
     motion = RandomWalk(cfg.motion_var, step_s=1.0, dim=d)
-    sensor = LinearGaussian(cfg.sensor_var, d)
+    sensor = LinearGaussian(cfg.sensor_var, dim=d)
     estimator = get_estimator(cfg.estimator)
     sd_prior = math.sqrt(cfg.prior_var)
     x = sd_prior * truth_rng.standard_normal(d)
     pf = ParticleFilter.from_prior(
-        motion, rng, sd_prior * rng.standard_normal((n, d)), EssPolicy(cfg.resample_ess)
+        motion, sd_prior * rng.standard_normal((n, d)), rng, EssPolicy(cfg.resample_ess)
     )
     h = np.empty(cfg.steps)
     spent = 0.0

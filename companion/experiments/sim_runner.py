@@ -174,11 +174,11 @@ def run_one(
         centre = np.zeros(2)
     try:
         prior = uniform_prior(
-            prior_rng, centre, half, n_particles, scenario.roads if road_prior else None
+            centre, half, n_particles, prior_rng, scenario.roads if road_prior else None
         )
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    pf = ParticleFilter.from_prior(motion, np.random.default_rng(pf_ss), prior)
+    pf = ParticleFilter.from_prior(motion, prior, np.random.default_rng(pf_ss))
     plan_rng = np.random.default_rng(plan_ss)
     platform = CoordinatedTurn(U_MAX)
     planner = None

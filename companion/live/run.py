@@ -514,7 +514,9 @@ def add_parser(sub) -> None:
         "--video", required=True, help="sim://HOST:PORT, device index, /dev/videoN, URL or file"
     )
     p.add_argument(
-        "--config", help="scenario TOML (camera, roads, [prior], [tracker], [planner], [companion])"
+        "--config",
+        help="scenario TOML or bundled name (camera, roads, [prior], [tracker], [planner], "
+        "[companion])",
     )
     p.add_argument("--autopilot", choices=("auto", "ardupilot", "px4"), default="auto")
     p.add_argument("--engage", action="store_true", help="command the aircraft (default: advisory)")

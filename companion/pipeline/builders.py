@@ -47,10 +47,10 @@ def build_filter(cfg: CompanionConfig, motion, rng: np.random.Generator) -> Part
     roads = cfg.roads if cfg.prior_on_roads else None
     n = cfg.tracker["particles"]
     try:
-        prior = uniform_prior(rng, cfg.prior_centre_ne, 0.5 * cfg.prior_size_ne, n, roads)
+        prior = uniform_prior(cfg.prior_centre_ne, 0.5 * cfg.prior_size_ne, n, rng, roads)
     except ValueError as exc:  # a box whose road corridor is too thin for the particle count
         raise UserError(f"{cfg.path or 'config'}: key 'prior.on_roads': {exc}") from None
-    return ParticleFilter.from_prior(motion, rng, prior)
+    return ParticleFilter.from_prior(motion, prior, rng)
 
 
 def build_speed_policy(cfg: CompanionConfig) -> SpeedPolicy | None:

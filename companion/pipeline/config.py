@@ -18,6 +18,7 @@ import numpy as np
 from camera.classify import ColourClassifier
 from camera.geometry import CameraModel
 from camera.target import TargetAppearance
+from infotrack.bundled import SCENARIOS_DIR, resolve_bundled
 from infotrack.config import ConfigError, Field, in_file, load_toml, read_table
 from infotrack.geodesy import Home
 from infotrack.roads import RoadNetwork, roads_from_config
@@ -235,7 +236,7 @@ def companion_config(raw: dict, path: Path | None = None) -> CompanionConfig:
         if len(roads) == 0:
             raise ConfigError("key 'prior.on_roads': the scenario has no [[world.roads]]")
         try:
-            uniform_prior(np.random.default_rng(0), centre, 0.5 * size, 1, roads)
+            uniform_prior(centre, 0.5 * size, 1, np.random.default_rng(0), roads)
         except ValueError as exc:
             raise ConfigError(f"key 'prior.on_roads': {exc}") from None
     return CompanionConfig(
@@ -256,8 +257,9 @@ def companion_config(raw: dict, path: Path | None = None) -> CompanionConfig:
 
 
 def load_companion_config(path: str | Path | None) -> CompanionConfig:
-    """Read and validate a scenario file (None: all defaults)."""
+    """Read and validate a scenario file or bundled scenario name (None: all defaults)."""
     if path is None:
         return companion_config({}, None)
+    path = resolve_bundled(path, SCENARIOS_DIR)
     raw = load_toml(path)
     return in_file(path, lambda: companion_config(raw, Path(path)))

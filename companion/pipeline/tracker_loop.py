@@ -108,8 +108,7 @@ class FrameTracker:
         pos = ps.positions.copy()
         pos[idx] = ground + np.stack([r * np.cos(a), r * np.sin(a)], axis=1)
         lw = np.full(n, -math.log(n))
-        self.pf.particles = ParticleSet(pos, lw)
-        self.pf.prev = None  # entropy of the next step restarts from this set
+        self.pf.reseed(ParticleSet(pos, lw))  # the entropy of the next step starts from it
         self.counters["reseeds"] += 1
         self._unexplained.clear()
 
@@ -144,7 +143,7 @@ class FrameTracker:
         self.counters["frames"] += 1
         mean, cov = self.pf.estimate()
         update_ms = (time.perf_counter() - t0) * 1e3
-        entropy = self.pf.entropy(self.estimator) if self.pf.prev is not None else float("nan")
+        entropy = self.pf.entropy(self.estimator)  # NaN right after a reseed
         return FrameResult(time_s, dets, used, mean, cov, entropy, update_ms, ground)
 
     def snapshot(self, max_particles: int, rng: np.random.Generator) -> ParticleSet:

@@ -524,7 +524,9 @@ def add_parser(sub) -> None:
         metavar="S",
         help="seconds added to every frame time (frame clock + S = telemetry clock)",
     )
-    p.add_argument("--config", help="scenario TOML (camera, roads, [prior], [tracker], [home])")
+    p.add_argument(
+        "--config", help="scenario TOML or bundled name (camera, roads, [prior], [tracker], [home])"
+    )
     p.add_argument("--truth", help="flightsim truth.jsonl: score the estimates as make demo does")
     p.add_argument("--out", default=None, help="output directory (default out/replay-<time>)")
     p.add_argument("--realtime", action="store_true", help="pace frames at their recorded rate")

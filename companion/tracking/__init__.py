@@ -1,7 +1,7 @@
 """Particle filter, motion and sensor models, entropy estimators (pure numpy/scipy, no I/O)."""
 
 from companion.tracking.entropy import DEFAULT_ESTIMATOR, ESTIMATORS, get_estimator
-from companion.tracking.filter import ParticleFilter
+from companion.tracking.filter import FilterStep, ParticleFilter
 from companion.tracking.motion import MotionModel, RandomWalk, RoadMotion
 from companion.tracking.particles import ParticleSet
 from companion.tracking.resampling import EssPolicy, resample
@@ -11,6 +11,7 @@ __all__ = [
     "DEFAULT_ESTIMATOR",
     "ESTIMATORS",
     "EssPolicy",
+    "FilterStep",
     "FootprintSensor",
     "LinearGaussian",
     "MotionModel",

@@ -17,7 +17,7 @@ Recovery (never a crash, never a NaN estimate), counted in ``recoveries``:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -28,26 +28,59 @@ from companion.tracking.resampling import EssPolicy
 from companion.tracking.sensors import Observation, SensorModel
 
 
-@dataclass
-class ParticleFilter:
-    """SIR filter state: the current set plus what eq. (13) needs from the last step."""
+@dataclass(frozen=True)
+class FilterStep:
+    """What eq. (13) needs from the last predict + update: the set before the move (``prev``),
+    the moved set (``predicted``), the step length, and the observation with its per-particle
+    log-likelihood (``loglik`` None after a predict alone; ``rejected`` when it was impossible)."""
 
-    motion: MotionModel
-    rng: np.random.Generator
-    particles: ParticleSet
-    policy: EssPolicy = field(default_factory=EssPolicy)
-    prev: ParticleSet | None = None
-    predicted: ParticleSet | None = None
-    last_loglik: np.ndarray | None = None
-    last_dt: float | None = None
-    last_sensor: SensorModel | None = None
-    last_z: Observation = None
-    last_rejected: bool = False
-    resample_count: int = 0
-    recoveries: dict[str, int] = field(
-        default_factory=lambda: {"nan_likelihood": 0, "all_weights_zero": 0, "nan_position": 0}
-    )
-    _memo: tuple = field(default=(None, None), init=False, repr=False, compare=False)
+    prev: ParticleSet
+    predicted: ParticleSet
+    dt: float
+    loglik: np.ndarray | None = None
+    sensor: SensorModel | None = None
+    z: Observation = None
+    rejected: bool = False
+
+
+class ParticleFilter:
+    """SIR filter: ``predict(dt)``, ``update(sensor, z)``, ``entropy()``, ``mean()``.
+
+    Public state: ``motion``, ``rng``, ``policy``, the current ``particles``, ``resample_count``
+    and ``recoveries``; ``last_step`` is the read-only record of the last step.
+    """
+
+    def __init__(
+        self,
+        motion: MotionModel,
+        particles: ParticleSet,
+        rng: np.random.Generator,
+        policy: EssPolicy | None = None,
+    ) -> None:
+        self.motion = motion
+        self.particles = particles
+        self.rng = rng
+        self.policy = policy or EssPolicy()
+        self.resample_count = 0
+        self.recoveries = {"nan_likelihood": 0, "all_weights_zero": 0, "nan_position": 0}
+        self._step: FilterStep | None = None
+        self._memo: tuple = (None, None)
+
+    @classmethod
+    def from_prior(
+        cls,
+        motion: MotionModel,
+        positions: np.ndarray,
+        rng: np.random.Generator,
+        policy: EssPolicy | None = None,
+    ) -> ParticleFilter:
+        """A filter whose initial set is ``positions`` ``(N, d)`` with equal weights."""
+        return cls(motion, ParticleSet(positions), rng, policy)
+
+    @property
+    def last_step(self) -> FilterStep | None:
+        """The last predict (+ update); None before the first predict or after ``reseed``."""
+        return self._step
 
     def _motion(self) -> MotionModel:
         """``motion`` with its components remembered: predict computes them for the particles and
@@ -56,20 +89,14 @@ class ParticleFilter:
             self._memo = (self.motion, ComponentsMemo.wrap(self.motion))
         return self._memo[1]
 
-    @classmethod
-    def from_prior(
-        cls,
-        motion: MotionModel,
-        rng: np.random.Generator,
-        positions: np.ndarray,
-        policy: EssPolicy | None = None,
-    ) -> ParticleFilter:
-        """A filter whose initial set is ``positions`` with equal weights."""
-        return cls(motion, rng, ParticleSet(positions), policy or EssPolicy())
+    def reseed(self, particles: ParticleSet) -> None:
+        """Replace the current set (a recovery); the entropy of the next step starts from it."""
+        self.particles = particles
+        self._step = None
 
     def predict(self, dt: float) -> ParticleSet:
         """Resample if the policy says so, then move every particle by ``motion.sample``."""
-        self.prev = self.particles
+        prev = self.particles
         current, resampled = self.policy.apply(self.particles, self.rng)
         self.resample_count += int(resampled)
         moved = self._motion().sample(current.positions, dt, self.rng)
@@ -78,10 +105,7 @@ class ParticleFilter:
             moved[bad] = current.positions[bad]
             self.recoveries["nan_position"] += 1
         self.particles = ParticleSet(moved, normalize_log_weights(current.log_weights))
-        self.predicted = self.particles
-        self.last_dt = float(dt)
-        self.last_loglik = None
-        self.last_rejected = False
+        self._step = FilterStep(prev, self.particles, float(dt))
         return self.particles
 
     def update(self, sensor: SensorModel, z: Observation) -> ParticleSet:
@@ -92,27 +116,28 @@ class ParticleFilter:
             ll = np.where(bad, -np.inf, ll)
             self.recoveries["nan_likelihood"] += 1
         new = self.particles.log_weights + ll
-        self.last_rejected = not np.any(np.isfinite(new))
-        if self.last_rejected:
+        rejected = not np.any(np.isfinite(new))
+        if rejected:
             self.recoveries["all_weights_zero"] += 1
             ll = np.zeros_like(ll)
             new = self.particles.log_weights.copy()
         self.particles = ParticleSet(self.particles.positions, normalize_log_weights(new))
-        self.last_loglik = ll
-        self.last_sensor = sensor
-        self.last_z = z
+        if self._step is not None:
+            self._step = FilterStep(
+                self._step.prev, self._step.predicted, self._step.dt, ll, sensor, z, rejected
+            )
         return self.particles
 
     def entropy(self, estimator: str | EntropyEstimator = DEFAULT_ESTIMATOR) -> float:
         """Entropy (nats) of eq. (13) for the last predict + update (NaN before the first one)."""
-        if self.prev is None or self.predicted is None or self.last_dt is None:
+        step = self._step
+        if step is None:
             return float("nan")
         est = get_estimator(estimator) if isinstance(estimator, str) else estimator
-        ll = self.last_loglik
-        sensor, z = self.last_sensor, self.last_z
-        if ll is None or sensor is None or self.last_rejected:
+        ll, sensor, z = step.loglik, step.sensor, step.z
+        if ll is None or sensor is None or step.rejected:
             # predicted only, or the observation was rejected: no information from z
-            ll = np.zeros(self.predicted.n)
+            ll = np.zeros(step.predicted.n)
 
             def fn(x: np.ndarray) -> np.ndarray:
                 return np.zeros(len(x))
@@ -121,7 +146,11 @@ class ParticleFilter:
             def fn(x: np.ndarray) -> np.ndarray:
                 return sensor.log_likelihood(z, x)
 
-        return float(est(self.prev, self.predicted, ll, self._motion(), self.last_dt, fn))
+        return float(est(step.prev, step.predicted, ll, self._motion(), step.dt, fn))
+
+    def mean(self) -> np.ndarray:
+        """Weighted mean ``(d,)`` of the current set; always finite."""
+        return self.particles.mean()
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """Weighted mean ``(d,)`` and covariance ``(d, d)``; always finite."""

@@ -10,10 +10,10 @@ MAX_DRAWS = 1000  # rejection rounds of 4 n candidates each before the box is de
 
 
 def uniform_prior(
-    rng: np.random.Generator,
     centre: np.ndarray,
     half: np.ndarray,
     n: int,
+    rng: np.random.Generator,
     roads: Any = None,
 ) -> np.ndarray:
     """``n`` points (n, 2) uniform in the box ``centre +/- half``; with a road network, only those

@@ -74,6 +74,9 @@ def resample(ps: ParticleSet, rng: np.random.Generator, scheme: str = "systemati
     return ParticleSet(ps.positions[idx], np.full(ps.n, -np.log(ps.n)))
 
 
+ESS_ROUNDING = 1e-9  # relative rounding allowed in ESS = 1 / sum(w^2) (N up to 10^6 terms)
+
+
 @dataclass(frozen=True)
 class EssPolicy:
     """Resample when ``ESS < threshold * N`` (threshold 1 = every step, 0 = never)."""
@@ -88,9 +91,9 @@ class EssPolicy:
             raise ValueError(f"unknown resampling scheme {self.scheme!r}")
 
     def should_resample(self, ps: ParticleSet) -> bool:
-        if self.threshold >= 1.0:
-            return True
-        return ps.ess() < self.threshold * ps.n
+        """``ESS < threshold * N``, up to the rounding of ESS (equal weights give N only to a few
+        ulps, so threshold 1 resamples every step; ESS >= 1, so threshold 0 never does)."""
+        return ps.ess() < self.threshold * ps.n * (1.0 + ESS_ROUNDING)
 
     def apply(self, ps: ParticleSet, rng: np.random.Generator) -> tuple[ParticleSet, bool]:
         """``(set, resampled?)``: the set resampled if the policy says so, else unchanged."""

@@ -37,7 +37,7 @@ def _pick(weights: np.ndarray, rng: np.random.Generator) -> int:
 class LinearGaussian:
     """``z = x + v``, ``v ~ N(0, var I)``: always detects (``p(z = None | x) = 0``)."""
 
-    def __init__(self, var: float, dim: int) -> None:
+    def __init__(self, var: float, *, dim: int = 2) -> None:
         if not (var > 0.0 and math.isfinite(var)):
             raise ValueError(f"sensor variance must be > 0, got {var}")
         self.var = float(var)

@@ -106,8 +106,8 @@ def test_video_loss_predicts_without_no_detection_updates_then_recovers(tmp_path
 
     # entropy grows by prediction: the gap's prediction against a short one, same particles
     def predicted_entropy(dt: float) -> float:
-        pf = ParticleFilter(tracker.pf.motion, np.random.default_rng(1),
-                            ParticleSet(ps.positions.copy(), ps.log_weights.copy()))  # fmt: skip
+        same = ParticleSet(ps.positions.copy(), ps.log_weights.copy())
+        pf = ParticleFilter(tracker.pf.motion, same, np.random.default_rng(1))
         pf.predict(dt)
         return pf.entropy(tracker.estimator)
 
@@ -152,7 +152,7 @@ def test_all_weights_collapse_is_rejected_and_counted(tmp_path) -> None:
     sensor = CameraSensor(cfg.camera, 0.1, math.radians(2.5), 0.0).at(pose)
     rng = np.random.default_rng(0)
     pf = ParticleFilter.from_prior(
-        tracker.pf.motion, rng, rng.normal((2000.0, 2000.0), 5.0, (300, 2))
+        tracker.pf.motion, rng.normal((2000.0, 2000.0), 5.0, (300, 2)), rng
     )
     pf.predict(0.1)
     lw = pf.particles.log_weights.copy()

@@ -256,7 +256,7 @@ def test_one_azimuth_fixes_a_line_two_triangulate():
     pose_b = Pose(np.array([0.0, -100.0, -150.0]), 0.0, 0.0, math.pi / 2)  # west: LOS east
 
     def spread(measurement, poses):
-        pf = ParticleFilter.from_prior(RandomWalk(var_per_s=1e-6), np.random.default_rng(0), pts)
+        pf = ParticleFilter.from_prior(RandomWalk(var_per_s=1e-6), pts, np.random.default_rng(0))
         sensor = CameraSensor(wide, p_miss=0.0, measurement=measurement)
         for pose in poses:
             posed = sensor.at(pose)

@@ -10,7 +10,7 @@ ROADS = RoadNetwork([Road(np.array([[-500.0, 20.0], [500.0, 20.0]]), False, "bot
 
 
 def test_box_prior_fills_the_box_uniformly():
-    p = uniform_prior(np.random.default_rng(1), [0.0, 100.0], [150.0, 50.0], 20000)
+    p = uniform_prior([0.0, 100.0], [150.0, 50.0], 20000, np.random.default_rng(1))
     assert p.shape == (20000, 2)
     assert np.all(np.abs(p - [0.0, 100.0]) <= [150.0, 50.0])
     # a quarter of the box holds a quarter of the points
@@ -20,7 +20,7 @@ def test_box_prior_fills_the_box_uniformly():
 
 def test_road_prior_keeps_only_the_road_corridor_of_the_box():
     rng = np.random.default_rng(2)
-    p = uniform_prior(rng, [0.0, 0.0], [150.0, 150.0], 5000, ROADS)
+    p = uniform_prior([0.0, 0.0], [150.0, 150.0], 5000, rng, ROADS)
     assert p.shape == (5000, 2)
     assert np.all(ROADS.nearest(p)[0] <= 10.0)
     assert np.all(np.abs(p) <= 150.0)
@@ -30,7 +30,7 @@ def test_road_prior_keeps_only_the_road_corridor_of_the_box():
 
 def test_road_prior_of_a_box_away_from_every_road_is_an_error():
     with pytest.raises(ValueError, match="too little road"):
-        uniform_prior(np.random.default_rng(3), [0.0, 2000.0], [100.0, 100.0], 10, ROADS)
+        uniform_prior([0.0, 2000.0], [100.0, 100.0], 10, np.random.default_rng(3), ROADS)
 
 
 def test_live_filter_with_too_thin_a_road_corridor_is_a_user_error(monkeypatch):

@@ -212,7 +212,9 @@ def test_quadrature_on_a_spread_search_cloud(seed: int) -> None:
     """No grid fits a uniform search cloud; the component cubature is then within 0.02 nat of a
     brute-force quadrature of (13) (measured: 0.002-0.006) and closer than boers (0.03-0.15)."""
     pf, truth = spread_case(300, seed)
-    assert E.GridQuadrature().axes(pf.predicted, pf.last_loglik, pf.motion, 1.0) is None
+    assert (
+        E.GridQuadrature().axes(pf.last_step.predicted, pf.last_step.loglik, pf.motion, 1.0) is None
+    )
     h = pf.entropy("quadrature")
     assert abs(h - truth) < 0.02
     assert abs(h - truth) < abs(pf.entropy("boers") - truth)
@@ -235,7 +237,9 @@ def test_paired_cubature_kernel_agrees_with_the_reference(seed: int) -> None:
 
     cases = []
     pf, _ = spread_case(300, seed)
-    cases.append((pf.prev, pf.motion, lambda x: pf.last_sensor.log_likelihood(None, x)))
+    cases.append(
+        (pf.last_step.prev, pf.motion, lambda x: pf.last_step.sensor.log_likelihood(None, x))
+    )
     for dim in (1, 2):
         c = two_mode_case(dim, 50, seed)
         cases.append((c.prev, c.motion, c.loglik_fn))

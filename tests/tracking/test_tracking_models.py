@@ -69,6 +69,37 @@ def test_ess_policy() -> None:
         EssPolicy(1.5)
 
 
+@pytest.mark.parametrize("n", [3, 10, 500, 5000, 50000])
+def test_ess_policy_ends_resample_every_step_or_never_whatever_the_rounding(n) -> None:
+    rng = np.random.default_rng(n)
+    even = ParticleSet(np.zeros((n, 1)), np.full(n, -math.log(n)))  # ESS = n to rounding
+    skew = ParticleSet(np.zeros((n, 1)), np.log(np.r_[1e6, np.ones(n - 1)]))  # ESS near 1
+    noisy = ParticleSet(np.zeros((n, 1)), rng.normal(0.0, 1e-12, n))  # nearly even
+    for ps in (even, skew, noisy):
+        assert EssPolicy(1.0).should_resample(ps)
+        assert not EssPolicy(0.0).should_resample(ps)
+
+
+def test_filter_api_mean_last_step_and_reseed() -> None:
+    rng = np.random.default_rng(4)
+    pf = ParticleFilter.from_prior(RandomWalk(1.0), rng.normal(0, 1, (200, 2)), rng)
+    assert pf.last_step is None and math.isnan(pf.entropy())
+    before = pf.particles
+    pf.predict(1.0)
+    step = pf.last_step
+    assert step.prev is before and step.predicted is pf.particles and step.loglik is None
+    sensor = LinearGaussian(1.0)
+    pf.update(sensor, np.array([0.5, 0.0]))
+    step = pf.last_step
+    assert step.sensor is sensor and step.loglik.shape == (200,) and not step.rejected
+    assert np.array_equal(pf.mean(), pf.estimate()[0])
+    assert np.isfinite(pf.entropy())
+    pf.reseed(ParticleSet(np.zeros((200, 2))))
+    assert pf.last_step is None and math.isnan(pf.entropy())
+    pf.predict(1.0)
+    assert np.isfinite(pf.entropy()) and np.all(pf.last_step.prev.positions == 0.0)
+
+
 # --------------------------------------------------------------------------- motion models
 
 
@@ -176,8 +207,8 @@ def test_no_detection_scales_inside_mass_by_p_miss() -> None:
     rng = np.random.default_rng(0)
     pos = rng.uniform(-50, 50, (4000, 2))
     inside = _disc([10.0, 0.0], 20.0)
-    sensor = FootprintSensor(LinearGaussian(4.0, 2), inside, 0.1)
-    pf = ParticleFilter.from_prior(RandomWalk(1.0, dim=2), rng, pos)
+    sensor = FootprintSensor(LinearGaussian(4.0), inside, 0.1)
+    pf = ParticleFilter.from_prior(RandomWalk(1.0, dim=2), pos, rng)
     before = pf.particles.weights()
     after = pf.update(sensor, None).weights()
     mask = inside(pos)
@@ -187,7 +218,7 @@ def test_no_detection_scales_inside_mass_by_p_miss() -> None:
 
 
 def test_detection_likelihood_and_sampler() -> None:
-    sensor = FootprintSensor(LinearGaussian(1.0, 2), _disc([0.0, 0.0], 5.0), 0.25)
+    sensor = FootprintSensor(LinearGaussian(1.0), _disc([0.0, 0.0], 5.0), 0.25)
     x = np.array([[0.0, 0.0], [10.0, 0.0]])
     ll = sensor.log_likelihood(np.array([0.5, 0.0]), x)
     assert ll[0] == pytest.approx(math.log(0.75) - 0.125 - math.log(2 * math.pi))
@@ -203,7 +234,7 @@ def test_detection_likelihood_and_sampler() -> None:
 
 def test_linear_gaussian_predictive_sample_is_the_mixture() -> None:
     """Draws from eq. (12): mean = weighted particle mean, variance = spread + sensor var."""
-    sensor = LinearGaussian(2.0, 1)
+    sensor = LinearGaussian(2.0, dim=1)
     x = np.array([[-3.0], [4.0]])
     w = np.array([0.25, 0.75])
     rng = np.random.default_rng(2)
@@ -220,10 +251,10 @@ def test_linear_gaussian_predictive_sample_is_the_mixture() -> None:
 
 def test_filter_recovers_when_all_weights_vanish() -> None:
     rng = np.random.default_rng(1)
-    pf = ParticleFilter.from_prior(RandomWalk(1.0, dim=2), rng, rng.normal(0, 1, (300, 2)))
+    pf = ParticleFilter.from_prior(RandomWalk(1.0, dim=2), rng.normal(0, 1, (300, 2)), rng)
     pf.predict(1.0)
     before = pf.particles.log_weights.copy()
-    far = FootprintSensor(LinearGaussian(1.0, 2), _disc([1000.0, 0.0], 5.0), 0.1)
+    far = FootprintSensor(LinearGaussian(1.0), _disc([1000.0, 0.0], 5.0), 0.1)
     pf.update(far, np.array([1000.0, 0.0]))  # impossible under every particle
     assert pf.recoveries["all_weights_zero"] == 1
     assert np.array_equal(pf.particles.log_weights, before)
@@ -243,7 +274,7 @@ def test_filter_recovers_from_nan_likelihood() -> None:
             return None
 
     rng = np.random.default_rng(1)
-    pf = ParticleFilter.from_prior(RandomWalk(1.0, dim=1), rng, rng.normal(0, 1, (100, 1)))
+    pf = ParticleFilter.from_prior(RandomWalk(1.0, dim=1), rng.normal(0, 1, (100, 1)), rng)
     pf.predict(1.0)
     pf.update(Broken(), np.zeros(1))
     assert pf.recoveries["nan_likelihood"] == 1
@@ -264,8 +295,8 @@ def test_filter_tracks_and_is_reproducible() -> None:
     def run(seed: int) -> tuple[np.ndarray, float]:
         rng = np.random.default_rng(seed)
         truth_rng = np.random.default_rng(100)
-        pf = ParticleFilter.from_prior(RandomWalk(3.0, dim=1), rng, rng.normal(0, 4, (500, 1)))
-        s = LinearGaussian(1.0, 1)
+        pf = ParticleFilter.from_prior(RandomWalk(3.0, dim=1), rng.normal(0, 4, (500, 1)), rng)
+        s = LinearGaussian(1.0, dim=1)
         x = np.zeros(1)
         for _ in range(30):
             x = x + math.sqrt(3) * truth_rng.standard_normal(1)
@@ -295,9 +326,9 @@ def test_filter_computes_road_components_once_per_step_and_its_entropy_is_unchan
 
     motion = Counting(road, 12.0, 2.0)
     rng = np.random.default_rng(5)
-    pf = ParticleFilter.from_prior(motion, rng, rng.uniform([-5.0, -100.0], [5.0, 100.0], (400, 2)))
+    pf = ParticleFilter.from_prior(motion, rng.uniform([-5.0, -100.0], [5.0, 100.0], (400, 2)), rng)
     sensor = FootprintSensor(
-        LinearGaussian(4.0, 2), lambda x: np.all(np.abs(x - [0.0, 20.0]) < 30.0, axis=1), 0.1
+        LinearGaussian(4.0), lambda x: np.all(np.abs(x - [0.0, 20.0]) < 30.0, axis=1), 0.1
     )
     for k in range(3):
         calls.clear()
@@ -308,9 +339,9 @@ def test_filter_computes_road_components_once_per_step_and_its_entropy_is_unchan
         if pf.resample_count == resampled:
             assert len(calls) == 1, (k, calls)
         bare = get_estimator(DEFAULT_ESTIMATOR)(
-            pf.prev,
-            pf.predicted,
-            pf.last_loglik,
+            pf.last_step.prev,
+            pf.last_step.predicted,
+            pf.last_step.loglik,
             RoadMotion(road, 12.0, 2.0),
             1.0,
             lambda x: sensor.log_likelihood(None, x),

@@ -98,7 +98,7 @@ def spread_case(n: int, seed: int) -> Any:
 
     rng = np.random.default_rng(seed)
     pf = ParticleFilter.from_prior(
-        RandomWalk(var_per_s=5.0, dim=2), rng, rng.uniform(0.0, 120.0, (n, 2))
+        RandomWalk(var_per_s=5.0, dim=2), rng.uniform(0.0, 120.0, (n, 2)), rng
     )
     for k in range(10):
         c = np.array([10.0 + 10.0 * k, 60.0])
@@ -107,15 +107,15 @@ def spread_case(n: int, seed: int) -> Any:
             return np.sum((x - c) ** 2, axis=1) <= 400.0
 
         pf.predict(1.0)
-        pf.update(FootprintSensor(LinearGaussian(4.0, 2), inside, 0.1), None)
+        pf.update(FootprintSensor(LinearGaussian(4.0), inside, 0.1), None)
     h = 0.4
     t = np.arange(-15.0, 135.0, h)
-    means, clw, parent = pf.motion.components(pf.prev.positions, 1.0)
-    clw = clw + normalize_log_weights(pf.prev.log_weights)[parent]
+    means, clw, parent = pf.motion.components(pf.last_step.prev.positions, 1.0)
+    clw = clw + normalize_log_weights(pf.last_step.prev.log_weights)[parent]
     prior = isotropic_mixture_log_density_grid([t, t], means, clw, 5.0).ravel()
     g0, g1 = np.meshgrid(t, t, indexing="ij")
     nodes = np.stack([g0.ravel(), g1.ravel()], axis=1)
-    lf = pf.last_sensor.log_likelihood(None, nodes) + prior
+    lf = pf.last_step.sensor.log_likelihood(None, nodes) + prior
     rel = np.maximum(lf - lf.max(), -700.0)
     f = np.exp(rel)
     truth = float(-np.sum(f * rel) / f.sum() + math.log(f.sum() * h * h))
