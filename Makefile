@@ -4,20 +4,30 @@ VENV := .venv
 VPY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint format bench clean
+.PHONY: demo test browser lint format bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet -e '.[test,plot,interop,fast]'
+	$(VPY) -m pip install --quiet -e '.[test,plot,interop,fast,web]'
 	$(VPY) -m pip install --quiet --no-deps 'mavproxy>=1.8.70'
 	touch $(STAMP)
 
 demo: $(STAMP)
 	$(VPY) -m companion.demo --out out/demo
 
-test: $(STAMP)
+test: $(STAMP) browser
 	$(VPY) -m pytest
+
+# tests/web drive a real browser: Debian's chromium and its chromedriver, installed here when
+# missing and we may (root); otherwise the browser test skips and says why
+browser:
+	@if command -v chromium >/dev/null && command -v chromedriver >/dev/null; then :; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+	    chromium chromium-driver) >/dev/null 2>&1 \
+	  || echo "make: could not install chromium: the browser test will skip"; \
+	else echo "make: no chromium and not root: the browser test will skip"; fi
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -50,6 +50,7 @@ class Engagement:
         self._tries = 0
         self._pending = engage
         self._mode_before: int | None = None
+        self._release = False
         self.history: list[tuple[float, str]] = []
 
     def _enter(self, now: float, state: str) -> None:
@@ -61,6 +62,11 @@ class Engagement:
     def request_engage(self) -> None:
         """Ask to (re-)engage at the next update (the --engage flag, SIGUSR1)."""
         self._pending = True
+
+    def request_release(self) -> None:
+        """Ask to hand the aircraft back at the next update (the web view's release button)."""
+        self._pending = False
+        self._release = True
 
     @property
     def commanding(self) -> bool:
@@ -75,6 +81,12 @@ class Engagement:
                 self._pending = False
                 self._enter(now, "link_lost")
             return Decision(False)
+        if self._release:
+            self._release = False
+            hold = self.commanding and self.profile.is_engaged_mode(custom_mode)
+            if self.commanding:
+                self._enter(now, "released")
+            return Decision(False, self.profile.release_mode() if hold else None)
         if self._pending:
             self._pending = False
             self._tries = 0

@@ -26,6 +26,7 @@ from infotrack.config import UserError
 from infotrack.runlog import make_run_dir, versions, write_json
 
 SCENARIO = SCENARIOS_DIR / "demo.toml"
+DEMO_WEB_PORT = 8765  # the demo's live view, http://127.0.0.1:8765/
 
 
 def free_port(kind: int) -> int:
@@ -65,11 +66,34 @@ class Child:
         return "\n".join(self.log_path.read_text().splitlines()[-n:])
 
 
-def run_demo(out: Path, duration_s: float, speedup: float, scenario: Path, seed: int) -> dict:
+def web_port(preferred: int = DEMO_WEB_PORT) -> int:
+    """The demo's view on its usual port when that is free, else on any free one."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        try:
+            s.bind(("127.0.0.1", preferred))
+        except OSError:
+            return free_port(socket.SOCK_STREAM)
+    return preferred
+
+
+def run_demo(
+    out: Path,
+    duration_s: float,
+    speedup: float,
+    scenario: Path,
+    seed: int,
+    web: int | None = DEMO_WEB_PORT,
+) -> dict:
+    """Fly the demo; ``web``: serve the companion's web view on this port (None: no view)."""
     out = make_run_dir(out)
     for sub in ("sim", "companion"):
         shutil.rmtree(out / sub, ignore_errors=True)
     mav_port, video_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
+    web_args: list[str] = []
+    if web is not None:
+        port = web_port(web) if web else free_port(socket.SOCK_STREAM)
+        web_args = ["--web", f"127.0.0.1:{port}", "--web-truth", str(out / "sim" / "truth.jsonl")]
+        print(f"demo: live view at http://127.0.0.1:{port}/ while the demo runs", flush=True)
     py = sys.executable
     # the companion starts first and waits for the sim's heartbeat, so its prior (and its clock
     # of the flight) starts with the sim's, not a start-up delay later
@@ -93,6 +117,7 @@ def run_demo(out: Path, duration_s: float, speedup: float, scenario: Path, seed:
             str(duration_s),
             "--seed",
             str(seed),
+            *web_args,
         ],
         out / "companion.log",
     )
@@ -174,6 +199,7 @@ def summarise(
         "plan_ms_p50": comp["plan_ms_p50"],
         "plan_ms_p95": comp["plan_ms_p95"],
         "frame_to_update_ms_p95": comp["frame_to_update_ms_p95"],
+        "web_view": comp.get("web_view"),
         "score": score,
         "companion": {
             k: comp[k]
@@ -210,9 +236,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--speedup", type=float, default=1.0, help="sim seconds per wall second")
     p.add_argument("--scenario", default=str(SCENARIO))
     p.add_argument("--seed", type=int, default=7)
+    p.add_argument(
+        "--web-port",
+        type=int,
+        default=DEMO_WEB_PORT,
+        help=f"port of the live web view on 127.0.0.1 (default {DEMO_WEB_PORT}, or any free one "
+        "if taken; 0: any free port; -1: no view)",
+    )
     args = p.parse_args(argv)
+    web = None if args.web_port < 0 else args.web_port
     try:
-        s = run_demo(Path(args.out), args.duration, args.speedup, Path(args.scenario), args.seed)
+        s = run_demo(
+            Path(args.out), args.duration, args.speedup, Path(args.scenario), args.seed, web
+        )
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -16,7 +16,6 @@ import signal
 import threading
 import time
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 
@@ -35,6 +34,8 @@ from companion.pipeline.tracker_loop import FrameResult, FrameTracker, draw_over
 from companion.planning.platform import PlatformState, bank_angle
 from companion.planning.speed import footprint_lead_m
 from companion.video.sources import FrameSource, VideoFrame, open_source
+from companion.web.options import add_web_arguments, open_web_view
+from infotrack.bundled import SCENARIOS_DIR, resolve_bundled
 from infotrack.config import UserError
 from infotrack.geodesy import Home, ned_to_geodetic
 from infotrack.mavlink.signing import load_signing_key
@@ -104,6 +105,7 @@ class LiveRun:
         self.plans: list[dict] = []
         self.video = None
         self.home: Home | None = None
+        self.view = None  # the live web view (--web)
 
     # -- set-up -------------------------------------------------------------------------
     def start(self) -> None:
@@ -117,6 +119,9 @@ class LiveRun:
         self.planner = PlannerWorker(self.cfg, self.motion, self.sensor, self.plan_rng)
         if not self.args.no_overlay:
             self._open_overlay()
+        self.view = open_web_view(
+            self.args, self.cfg, self.engagement.request_engage, self.engagement.request_release
+        )
         log.info("tracking: %s -> %s (%s)", self.args.video, self.out, self.link.profile.name)
 
     def _open_overlay(self) -> None:
@@ -156,6 +161,15 @@ class LiveRun:
         )
         if self.video is not None:
             self._draw(frame, sample.pose, res)
+        if self.view is not None:
+            self.view.feed.frame(
+                res.time_s,
+                frame.image,
+                sample.pose,
+                res,
+                self.tracker.pf.particles,
+                self.engagement.state if self.engagement else None,
+            )
 
     def _frame_record(self, frame: VideoFrame, sample, res: FrameResult, latency: float) -> dict:
         return frame_record(
@@ -248,6 +262,8 @@ class LiveRun:
             }
             self.steps.write(rec)
             self.plans.append(rec)
+            if self.view is not None:
+                self.view.feed.plan(rec)
 
     def _roll_command(self, t: float) -> float:
         if self.plan is None:
@@ -303,6 +319,9 @@ class LiveRun:
         self.link.publish_estimate(
             float(lat), float(lon), float(alt), h_acc, (0.0, 0.0), h, pdet, self.cfg.link["adsb"]
         )
+        if self.view is not None:
+            src = self.source.counters if self.source else Counter()
+            self.view.feed.health(dict(self.link.status.counters), dict(src), dict(self.counters))
 
     def _command_loop(self) -> None:
         """Engagement and setpoint streaming on their own thread: frame processing and planning
@@ -443,6 +462,7 @@ class LiveRun:
             "counters": dict(self.counters),
             "planner_failures": self.planner.failures if self.planner else 0,
             "planner_restarts": self.planner.restarts if self.planner else 0,
+            "web_view": self.view.summary() if self.view is not None else None,
         }
 
     def _setpoint_rate(self) -> float | None:
@@ -455,7 +475,7 @@ class LiveRun:
         return float(len(active) / active.sum()) if active.sum() > 0 else None
 
     def close(self) -> None:
-        for part in (self.planner, self.source):
+        for part in (self.planner, self.source, self.view):
             if part is not None:
                 part.close()
         if self.video is not None:
@@ -527,14 +547,15 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the filter and planner")
     p.add_argument("--no-overlay", action="store_true", help="do not write overlay.mp4")
+    add_web_arguments(p, live=True)
 
     def func(args: argparse.Namespace) -> int:
         if args.out is None:
             args.out = f"out/run-{time.strftime('%Y%m%d-%H%M%S')}"
         if args.duration < 0:
             raise UserError(f"--duration {args.duration}: must be >= 0")
-        if args.config is not None and not Path(args.config).is_file():
-            raise UserError(f"--config {args.config}: file not found")
+        if args.config is not None and not resolve_bundled(args.config, SCENARIOS_DIR).is_file():
+            raise UserError(f"--config {args.config}: file not found (nor a bundled scenario)")
         return run_command(args)
 
     p.set_defaults(func=func)

@@ -38,6 +38,8 @@ from companion.replay.inputs import (
     read_telemetry,
     start_rate_times,
 )
+from companion.web.options import add_web_arguments, open_web_view
+from infotrack.bundled import SCENARIOS_DIR, resolve_bundled
 from infotrack.config import UserError
 from infotrack.runlog import JsonlWriter, make_run_dir, versions, write_json
 
@@ -135,6 +137,7 @@ class Replay:
         self.update_ms: list[float] = []
         self.track: list[dict] = []
         self.overlay = None
+        self.view = None  # the live web view (--web)
         self.fig_before: DensitySnapshot | None = None
         self.fig_first: DensitySnapshot | None = None
         self.fig_many: DensitySnapshot | None = None
@@ -208,6 +211,8 @@ class Replay:
             }
         )
         self._figure_panels(res, pose, image, before)
+        if self.view is not None:
+            self.view.feed.frame(t, image, pose, res, self.tracker.pf.particles, "replay")
         if self.overlay is not None:
             label = f"t={t:7.1f}s H={res.entropy:5.2f} replay"
             self.overlay.write(
@@ -257,6 +262,7 @@ class Replay:
         fps = self.video.fps or self.frames.fps or 10.0
         if not self.args.no_overlay:
             self._open_overlay(fps)
+        self.view = open_web_view(self.args, self.cfg)
         total = self.video.announced
         if self.frames.times_s is not None:
             total = min(total or len(self.frames), len(self.frames))
@@ -296,6 +302,8 @@ class Replay:
             self.steps.close()
             if self.overlay is not None:
                 self.overlay.release()
+            if self.view is not None:
+                self.view.close()
         wall_s = time.perf_counter() - wall0
         self._end_warnings(stopped_by_frames_file, last_t)
         return self._finish(wall_s, t_first, last_t)
@@ -425,6 +433,7 @@ class Replay:
             "update_ms_p50": float(np.percentile(self.update_ms, 50)),
             "update_ms_p95": float(np.percentile(self.update_ms, 95)),
             "warnings": self.warnings,
+            "web_view": self.view.summary() if self.view is not None else None,
             "score": score,
             "files": {
                 "steps": "steps.jsonl",
@@ -538,6 +547,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="seed of the particle filter")
     p.add_argument("--no-overlay", action="store_true", help="do not write overlay.mp4")
+    add_web_arguments(p, live=False)
     p.add_argument(
         "--no-plots", action="store_true", help="do not draw track.png, costs.png, figure10.png"
     )
@@ -549,8 +559,8 @@ def add_parser(sub) -> None:
         _finite("--video-start", args.video_start)
         _finite("--fps", args.fps, positive=True)
         _finite("--max-pose-gap", args.max_pose_gap, positive=True)
-        if args.config is not None and not Path(args.config).is_file():
-            raise UserError(f"--config {args.config}: file not found")
+        if args.config is not None and not resolve_bundled(args.config, SCENARIOS_DIR).is_file():
+            raise UserError(f"--config {args.config}: file not found (nor a bundled scenario)")
         if args.truth is not None and not Path(args.truth).is_file():
             raise UserError(f"--truth {args.truth}: file not found")
         return replay_command(args)

@@ -95,3 +95,24 @@ def test_speed_gate_sends_only_engaged_on_change_refresh_and_reengagement():
     assert g.decide(6.0, False, 19.0) is None  # the pilot took over: the autopilot dropped it
     assert g.decide(6.1, True, 19.0) == 19.0  # re-engaged: sent afresh
     assert ARDUPILOT.speed_command and not PX4.speed_command
+
+
+def test_release_request_hands_back_once_and_stops_commanding():
+    e = Engagement(ARDUPILOT, engage=True)
+    e.update(0.0, True, LOITER)
+    assert e.update(0.2, True, GUIDED).send_setpoint and e.state == "engaged"
+    e.request_release()
+    d = e.update(0.3, True, GUIDED)
+    assert not d.send_setpoint and d.mode_request == (1, LOITER, 0) and e.state == "released"
+    for k in range(10):  # still GUIDED until the autopilot switches: nothing more is sent
+        d = e.update(0.4 + 0.1 * k, True, GUIDED)
+        assert not d.send_setpoint and d.mode_request is None
+    e.request_engage()  # and it can be engaged again
+    assert e.update(2.0, True, LOITER).mode_request == (1, GUIDED, 0)
+
+
+def test_release_request_while_advisory_sends_nothing():
+    e = Engagement(PX4, engage=False)
+    e.request_release()
+    d = e.update(0.0, True, HOLD)
+    assert not d.send_setpoint and d.mode_request is None and e.state == "advisory"

@@ -1,0 +1,163 @@
+"""The live web view in a real browser: `flightsim run` and `companion run --web` as real
+processes, Debian's headless chromium on the page with every address but the companion's cut off.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from companion.web.headless import HeadlessChromium, find_browser
+from tests.sitl.conftest import ROOT, free_port
+
+SCENARIO = ROOT / "tests" / "data" / "e2e_track.toml"
+URL_LINE = re.compile(r"web view at (http://127\.0\.0\.1:\d+/)")
+ROUTES = ("/", "/events", "/state.json", "/video.mjpeg", "/control/engage", "/control/release")
+
+
+def _wait(cond, timeout_s: float, what: str, poll_s: float = 0.25):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = cond()
+        if value:
+            return value
+        time.sleep(poll_s)
+    raise AssertionError(f"{what}: not within {timeout_s} s")
+
+
+def _post(url: str) -> int:
+    req = urllib.request.Request(url, data=b"mode=engage", method="POST")
+    try:
+        with urllib.request.urlopen(req, timeout=5) as resp:
+            return resp.status
+    except urllib.error.HTTPError as exc:
+        return exc.code
+
+
+class Companion:
+    """`companion run` as a real process (stopped by its PID with bounded waits)."""
+
+    def __init__(self, tmp_path: Path, mav_port: int, video_port: int, truth: Path) -> None:
+        self.out = tmp_path / "companion"
+        self.log_path = tmp_path / "companion.log"
+        self._log = self.log_path.open("w")
+        cmd = [
+            sys.executable,
+            "-m",
+            "companion",
+            "run",
+            "--connect",
+            f"udpin:127.0.0.1:{mav_port}",
+            "--video",
+            f"sim://127.0.0.1:{video_port}",
+            "--config",
+            str(SCENARIO),
+            "--out",
+            str(self.out),
+            "--duration",
+            "60",
+            "--no-overlay",
+            "--web",
+            "127.0.0.1:0",
+            "--web-truth",
+            str(truth),
+        ]
+        self.proc = subprocess.Popen(
+            cmd, cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+        )
+
+    def log(self) -> str:
+        self._log.flush()
+        return self.log_path.read_text()
+
+    def url(self) -> str | None:
+        m = URL_LINE.search(self.log())
+        return m.group(1) if m else None
+
+    def stop(self) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+        self._log.close()
+        return self.proc.returncode
+
+
+@pytest.mark.e2e
+@pytest.mark.slow
+def test_the_view_in_a_browser_shows_the_flight(sitl, tmp_path):
+    if find_browser() is None:
+        pytest.skip("no chromium + chromedriver (make test installs them where it may, as root)")
+    mav_port, video_port = free_port(), free_port(socket.SOCK_STREAM)
+    sim_out = tmp_path / "sim"
+    comp = Companion(tmp_path, mav_port, video_port, sim_out / "truth.jsonl")
+    browser = None
+    try:
+        sim = sitl(
+            str(SCENARIO),
+            "--speedup",
+            "2",
+            "--duration",
+            "200",
+            "--mavlink",
+            f"udpout:127.0.0.1:{mav_port}",
+            "--video-port",
+            str(video_port),
+            name="sim",
+        )
+        sim.wait_ready()
+        url = _wait(comp.url, 60, f"the companion's web view\n{comp.log()}")
+        browser = HeadlessChromium()
+        browser.open(url)
+        stats = "window.viewStats || {}"
+        first = _wait(
+            lambda: (
+                (s := browser.js(stats)).get("particlesDrawn", 0) > 0
+                and s.get("footprintDrawn")
+                and s.get("uav")
+                and s.get("entropyPoints", 0) > 0
+                and s
+            ),
+            60,
+            "particles, footprint, UAV and entropy drawn",
+        )
+        time.sleep(3.0)
+        second = browser.js(stats)
+        assert second["updates"] > first["updates"]  # the page keeps updating (rate: benchmark)
+        assert second["uav"] != first["uav"]  # the UAV moves on the map
+        assert second["entropyPoints"] > first["entropyPoints"]  # the chart grows
+        _wait(lambda: browser.js(stats).get("videoChanges", 0) >= 2, 20, "the video is playing")
+        assert browser.js("window.viewErrors || []") == []
+        shot = browser.screenshot(tmp_path / "view.png")
+        assert shot.stat().st_size > 10_000
+        # nothing but the companion was fetched (the browser has no other network)
+        origin = url.rstrip("/")
+        assert all(u.startswith(origin) for u in browser.resources()), browser.resources()
+        # read-only: a POST to every route changes nothing
+        state = json.loads(urllib.request.urlopen(url + "state.json", timeout=5).read())
+        codes = {route: _post(url + route.lstrip("/")) for route in ROUTES}
+        assert all(code in (404, 405) for code in codes.values()), codes
+        after = json.loads(urllib.request.urlopen(url + "state.json", timeout=5).read())
+        assert after.get("engagement") == state.get("engagement") == "advisory"
+    finally:
+        if browser is not None:
+            browser.close()
+        rc = comp.stop()
+    assert rc == 0, comp.log()
+    summary = json.loads((comp.out / "summary.json").read_text())
+    assert summary["web_view"]["url"] == url
+    assert summary["web_view"]["frames_published"] >= 100
+    assert summary["engagement_history"] == []  # never commanded
