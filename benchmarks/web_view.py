@@ -1,15 +1,23 @@
-"""What the live web view costs the frame path: the demo without the view against the demo with the
-view open in a headless browser, same seed, side by side (alternating when ``--repeats`` > 1).
+"""What the live web view costs the frame path, measured inside one flight: `make demo`'s flight
+(``python -m companion.demo``, the bundled sim and `companion run --web` as two processes) with a
+headless browser that opens the view and leaves it (``about:blank``) in turn, every
+``--window`` seconds. Frames are split by the windows' sim times (read from the view's
+``/state.json`` at each switch; the first ``--settle`` seconds of each window are left out) and
+the companion's per-frame ``frame_to_update_ms`` (steps.jsonl) is compared: view open against
+view closed, same flight, same minutes. Whole demos with and without the view differ by more
+than the view costs (their p95 ranged 18-27 ms on one seed): the flight itself (detections,
+re-seeds, the planner's load) moves it.
 
-Each run is ``python -m companion.demo`` (the bundled sim and `companion run` as two processes);
-the figure is the companion's ``frame_to_update_ms_p95`` (and p50) from its summary. With
-``--screenshot PATH`` the browser saves the view once, mid-run (the README's picture).
+Also measured while the view is open: the page's Server-Sent Event updates per second (from the
+page's ``window.viewStats``). With ``--screenshot PATH`` the browser saves the view once (a
+256-colour PNG: the README's picture).
 
-Usage: ``benchmarks/web_view.py --json out/bench/web_view.json [--duration 90] [--repeats 1]
-[--screenshot docs/images/web.png]``. Prints and writes JSON: ``{"runs": [{"view", "frame_to_
-update_ms_p50", "frame_to_update_ms_p95", "view_updates_per_s", "fraction_time_target_in_footprint",
-"load_before", "load_after", ...}], "p95_without_ms", "p95_with_ms", "p95_rise_ms"}`` (medians over
-repeats).
+Usage: ``benchmarks/web_view.py --json out/bench/web_view.json [--duration 180] [--window 15]
+[--settle 2] [--nice 0] [--screenshot docs/images/web.png]``. Prints and writes JSON:
+``{"open": {"frames", "frame_to_update_ms_p50", "frame_to_update_ms_p95"}, "closed": {...},
+"p95_rise_ms", "p50_rise_ms", "view_updates_per_s", "windows", "demo": {summary figures},
+"load_before", "load_after", "browser_nice"}``. ``--nice 19`` runs the browser at the lowest CPU
+priority, a stand-in for the operator's own computer, where a real view is opened.
 """
 
 from __future__ import annotations
@@ -41,104 +49,170 @@ def _load() -> float:
     return os.getloadavg()[0]
 
 
-def _serving(url: str) -> bool:
+def sim_time(url: str) -> float | None:
+    """The sim time of the companion's latest frame (None until there is one)."""
     try:
-        with urllib.request.urlopen(url + "state.json", timeout=2):
-            return True
+        with urllib.request.urlopen(url + "state.json", timeout=5) as resp:
+            return json.loads(resp.read()).get("time_s")
     except OSError:
-        return False
+        return None
 
 
-def measure_update_rate(browser: HeadlessChromium, wait_s: float = 5.0, span_s: float = 10.0):
-    """Server-Sent Event updates the page handled per second of wall time."""
-    time.sleep(wait_s)
-    u0, t0 = browser.js("(window.viewStats || {}).updates || 0"), time.monotonic()
-    time.sleep(span_s)
-    u1, t1 = browser.js("(window.viewStats || {}).updates || 0"), time.monotonic()
-    return (u1 - u0) / (t1 - t0)
+def small_png(path: Path) -> None:
+    """The screenshot as a 256-colour PNG (a third of the size; Pillow comes with matplotlib)."""
+    try:
+        from PIL import Image
+    except ImportError:
+        return
+    with Image.open(path) as img:
+        small = img.convert("RGB").quantize(256)
+    small.save(path, optimize=True)
 
 
-def run_demo(out: Path, duration_s: float, seed: int, view: bool, shot: Path | None) -> dict:
-    """One demo; with ``view`` a headless browser keeps the page open for the whole flight."""
-    cmd = [sys.executable, "-m", "companion.demo", "--out", str(out), "--duration", str(duration_s)]
-    cmd += ["--seed", str(seed), "--web-port", "0" if view else "-1"]
-    load_before = _load()
-    log_path = out.with_suffix(".log")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with log_path.open("w") as log:
-        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True)
-        browser, rate = None, None
+def updates(browser: HeadlessChromium) -> int:
+    return int(browser.js("(window.viewStats || {}).updates || 0"))
+
+
+def alternate(
+    proc: subprocess.Popen, url: str, browser: HeadlessChromium, window_s: float, shot: Path | None
+) -> tuple[list[tuple[float, float, bool]], list[float]]:
+    """Open and leave the view in turn until the demo ends: the windows' sim-time spans (start,
+    end, open?) and the page's update rates of the open windows."""
+    windows, rates = [], []
+    is_open, k = False, 0
+    start = sim_time(url)
+    while proc.poll() is None and start is not None:
+        is_open = not is_open
+        if is_open:
+            browser.open(url)
+        else:
+            browser.open("about:blank")
+        wall0 = time.monotonic()
+        u0 = None
+        while proc.poll() is None and time.monotonic() - wall0 < window_s:
+            time.sleep(0.5)
+            if is_open and u0 is None and time.monotonic() - wall0 >= 2.0:
+                u0, t0 = updates(browser), time.monotonic()
+        if is_open and u0 is not None and proc.poll() is None:
+            rates.append((updates(browser) - u0) / (time.monotonic() - t0))
+            if shot is not None and k == 2:
+                small_png(browser.screenshot(shot))
+        end = sim_time(url)
+        if end is None:
+            break
+        windows.append((start, end, is_open))
+        start, k = end, k + 1
+    return windows, rates
+
+
+def split_frames(
+    steps: Path, windows: list[tuple[float, float, bool]], settle_s: float
+) -> dict[bool, list[float]]:
+    """frame_to_update_ms of the frames in open and in closed windows (settling time left out)."""
+    out: dict[bool, list[float]] = {True: [], False: []}
+    frames = []
+    for line in steps.read_text().splitlines():
         try:
-            if view:
-                url = None
-                deadline = time.monotonic() + 60
-                while url is None and time.monotonic() < deadline and proc.poll() is None:
-                    m = VIEW_LINE.search(log_path.read_text())
-                    url = m.group(1) if m else None
-                    time.sleep(0.2)
-                while url and not _serving(url) and proc.poll() is None:
-                    time.sleep(0.2)
-                if url and proc.poll() is None:
-                    browser = HeadlessChromium()
-                    browser.open(url)
-                    rate = measure_update_rate(browser)
-                    if shot is not None:
-                        time.sleep(max(0.0, duration_s * 0.5 - 15.0))
-                        browser.screenshot(shot)
-            proc.wait(timeout=duration_s * 3 + 300)
-        finally:
-            if browser is not None:
-                browser.close()
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait(timeout=10)
-    if proc.returncode != 0:
-        raise SystemExit(f"demo failed ({proc.returncode}): see {log_path}")
-    s = json.loads((out / "summary.json").read_text())
-    comp = json.loads((out / "companion" / "summary.json").read_text())
+            rec = json.loads(line)
+        except ValueError:
+            continue
+        if rec.get("kind") == "frame" and rec.get("frame_to_update_ms") is not None:
+            frames.append((rec["time_s"], rec["frame_to_update_ms"]))
+    for t0, t1, is_open in windows:
+        out[is_open] += [ms for t, ms in frames if t0 + settle_s <= t < t1]
+    return out
+
+
+def stats(ms: list[float]) -> dict[str, float | int | None]:
+    if not ms:
+        return {"frames": 0, "frame_to_update_ms_p50": None, "frame_to_update_ms_p95": None}
     return {
-        "view": view,
-        "browser_connected": browser is not None,
-        "view_updates_per_s": rate,
-        "frame_to_update_ms_p50": comp["frame_to_update_ms_p50"],
-        "frame_to_update_ms_p95": comp["frame_to_update_ms_p95"],
-        "fraction_time_target_in_footprint": s["fraction_time_target_in_footprint"],
-        "rms_position_error_m_after_acquisition": s["rms_position_error_m_after_acquisition"],
-        "frames_processed": s["frames_processed"],
-        "web_view": s.get("web_view"),
-        "load_before": load_before,
-        "load_after": _load(),
+        "frames": len(ms),
+        "frame_to_update_ms_p50": float(np.percentile(ms, 50)),
+        "frame_to_update_ms_p95": float(np.percentile(ms, 95)),
     }
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--json", type=Path, help="write the result here")
-    p.add_argument("--duration", type=float, default=90.0, help="sim seconds per demo")
-    p.add_argument("--repeats", type=int, default=1, help="pairs of runs (alternating)")
+    p.add_argument("--duration", type=float, default=180.0, help="sim seconds of the demo")
+    p.add_argument("--window", type=float, default=15.0, help="seconds open, then closed, ...")
+    p.add_argument("--settle", type=float, default=2.0, help="seconds left out after a switch")
     p.add_argument("--seed", type=int, default=7)
-    p.add_argument("--screenshot", type=Path, help="save the view here once, mid-run")
+    p.add_argument("--nice", type=int, default=0, help="the browser's CPU priority (0-19)")
+    p.add_argument("--screenshot", type=Path, help="save the view here once (PNG)")
     args = p.parse_args(argv)
-    runs = []
+    load_before = _load()
     with tempfile.TemporaryDirectory(prefix="web-view-bench-") as tmp:
-        for r in range(args.repeats):
-            for view in (False, True):
-                shot = args.screenshot if view and r == 0 else None
-                out = Path(tmp) / f"run{r}-{'view' if view else 'none'}"
-                runs.append(run_demo(out, args.duration, args.seed, view, shot))
+        out = Path(tmp) / "demo"
+        cmd = [sys.executable, "-m", "companion.demo", "--out", str(out)]
+        cmd += ["--duration", str(args.duration), "--seed", str(args.seed), "--web-port", "0"]
+        log_path = Path(tmp) / "demo.log"
+        browser = None
+        with log_path.open("w") as log:
+            proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, text=True)
+            try:
+                url, deadline = None, time.monotonic() + 120
+                while url is None and time.monotonic() < deadline and proc.poll() is None:
+                    m = VIEW_LINE.search(log_path.read_text())
+                    url = m.group(1) if m else None
+                    time.sleep(0.2)
+                while url and sim_time(url) is None and proc.poll() is None:
+                    time.sleep(0.2)
+                if url is None or proc.poll() is not None:
+                    raise SystemExit(f"the demo's view did not come up:\n{log_path.read_text()}")
+                browser = HeadlessChromium(nice=args.nice)
+                windows, rates = alternate(proc, url, browser, args.window, args.screenshot)
+                proc.wait(timeout=args.duration * 3 + 300)
+            finally:
+                if browser is not None:
+                    browser.close()
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.wait(timeout=10)
+        if proc.returncode != 0:
+            raise SystemExit(f"demo failed ({proc.returncode}):\n{log_path.read_text()[-3000:]}")
+        split = split_frames(out / "companion" / "steps.jsonl", windows, args.settle)
+        demo = json.loads((out / "summary.json").read_text())
+    opened, closed = stats(split[True]), stats(split[False])
 
-    def p95(view: bool) -> float:
-        return float(np.median([x["frame_to_update_ms_p95"] for x in runs if x["view"] == view]))
+    def rise(key: str) -> float | None:
+        a, b = opened[key], closed[key]
+        return None if a is None or b is None else a - b
 
     result = {
         "duration_s": args.duration,
         "seed": args.seed,
-        "runs": runs,
-        "p95_without_ms": p95(False),
-        "p95_with_ms": p95(True),
-        "p95_rise_ms": p95(True) - p95(False),
+        "window_s": args.window,
+        "settle_s": args.settle,
+        "browser_nice": args.nice,
+        "open": opened,
+        "closed": closed,
+        "p95_rise_ms": rise("frame_to_update_ms_p95"),
+        "p50_rise_ms": rise("frame_to_update_ms_p50"),
+        "view_updates_per_s": float(np.median(rates)) if rates else None,
+        "view_updates_per_s_min": float(np.min(rates)) if rates else None,
+        "windows": windows,
+        "demo": {
+            k: demo.get(k)
+            for k in (
+                "frame_to_update_ms_p95",
+                "fraction_time_target_in_footprint",
+                "rms_position_error_m_after_acquisition",
+                "frames_processed",
+                "frames_dropped",
+                "web_view",
+            )
+        },
+        "load_before": load_before,
+        "load_after": _load(),
     }
-    report_json(result, args.json, ("p95_without_ms", "p95_with_ms", "p95_rise_ms"))
+    report_json(
+        result,
+        args.json,
+        ("open", "closed", "p95_rise_ms", "p50_rise_ms", "view_updates_per_s", "load_after"),
+    )
     return 0
 
 

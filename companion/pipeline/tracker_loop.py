@@ -187,6 +187,9 @@ def frame_record(res: FrameResult, seq: int, pose: Pose, **extra) -> dict:
     }
 
 
+PARTICLE_DOT = ((0, 0), (1, 0), (-1, 0), (0, 1), (0, -1))  # pixel offsets of a particle's dot
+
+
 def draw_overlay(
     image: np.ndarray,
     camera: CameraModel,
@@ -201,8 +204,12 @@ def draw_overlay(
     img = image.copy()
     idx = np.linspace(0, particles.n - 1, min(particles.n, 400)).astype(int)
     px, vis = camera.project(pose, particles.positions[idx])
-    for u, v in px[vis].astype(int):
-        cv2.circle(img, (int(u), int(v)), 1, (255, 255, 0), -1)
+    uv = np.round(px[vis]).astype(int)
+    h, w = img.shape[:2]
+    for du, dv in PARTICLE_DOT:  # a 3-pixel plus per particle, set in one indexing per offset
+        u, v = uv[:, 0] + du, uv[:, 1] + dv
+        inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        img[v[inside], u[inside]] = (255, 255, 0)
     for i, d in enumerate(res.detections):
         colour = (0, 255, 0) if i == res.used else (0, 165, 255)
         cv2.circle(img, tuple(int(x) for x in d.centroid_px), 12, colour, 2)

@@ -25,6 +25,7 @@ from companion.tracking.particles import ParticleSet
 from companion.web.shapes import (
     finite,
     jsonable,
+    pack_particles,
     roads_json,
     rounded_ne,
     sigma_ellipse,
@@ -103,7 +104,7 @@ class ViewFeed:
         self._unrealised: list[list] = []
         self._last_t: float | None = None
         self._jpeg_lock = threading.Lock()
-        self._jpeg: tuple[int, int, bytes] | None = None  # frame number, quality, bytes
+        self._jpeg: tuple[int, int, int, bytes] | None = None  # number, quality, width, bytes
 
     # ---- producer side: O(1), references only --------------------------------------------
     def frame(
@@ -244,8 +245,11 @@ class ViewFeed:
                 self._taken = True
             return self._latest
 
-    def snapshot(self) -> dict[str, Any]:
-        """The view's state, JSON-ready (no NaN): built here, on the consumer's thread."""
+    def snapshot(self, histories: bool = True) -> dict[str, Any]:
+        """The view's state, JSON-ready (no NaN): built here, on the consumer's thread. Without
+        ``histories`` the slowly growing series (path, entropy, costs, truth path) are left out
+        (``"histories": false``): the event stream sends them once a second, the rest each tick,
+        which keeps both this thread's and the browser's work small."""
         self.collect()
         fr = self._take()
         with self._lock:
@@ -253,38 +257,42 @@ class ViewFeed:
             version = self._version
         with self._view_lock:
             self.counters["snapshots_served"] += 1
-            path = [[round(float(n), 1), round(float(e), 1)] for _, n, e in self._path]
-            ent = list(self._entropy)
-            costs = [list(r) for r in self._costs]
-            truth_path = [list(ne) for _, ne in self._truth_path]
+            if histories:
+                path = [[round(float(n), 1), round(float(e), 1)] for _, n, e in self._path]
+                ent = list(self._entropy)
+                costs = [list(r) for r in self._costs]
+                truth_path = [list(ne) for _, ne in self._truth_path]
         now = time.monotonic()
         out: dict[str, Any] = {
             "version": version,
+            "histories": histories,
             "frame": fr.number if fr else 0,
             "time_s": finite(fr.time_s) if fr else None,
             "frame_age_s": round(now - fr.wall_s, 2) if fr else None,
             "engagement": fr.engagement if fr else None,
-            "path": path,
-            "entropy": {"t": [round(t, 2) for t, _ in ent], "h": [finite(h, 4) for _, h in ent]},
-            "costs": {
-                "t": [round(r[0], 2) for r in costs],
-                "predicted": [r[1] for r in costs],
-                "bound": [r[2] for r in costs],
-                "realised": [r[3] for r in costs],
-            },
             "plan": plan_view(plan),
             "truth": None,
             "health": None,
             "feed": dict(self.counters),
             **frame_view(fr, self.camera, self.max_particles),
         }
+        if histories:
+            out["path"] = path
+            out["entropy"] = {
+                "t": [round(t, 2) for t, _ in ent],
+                "h": [finite(h, 4) for _, h in ent],
+            }
+            out["costs"] = {
+                "t": [round(r[0], 2) for r in costs],
+                "predicted": [r[1] for r in costs],
+                "bound": [r[2] for r in costs],
+                "realised": [r[3] for r in costs],
+            }
         if truth is not None:
             ne = rounded_ne(truth[1])
-            out["truth"] = {
-                "time_s": finite(truth[0]),
-                "ne": ne[0] if ne else None,
-                "path": rounded_ne(truth_path) if truth_path else [],
-            }
+            out["truth"] = {"time_s": finite(truth[0]), "ne": ne[0] if ne else None}
+            if histories:
+                out["truth"]["path"] = rounded_ne(truth_path) if truth_path else []
         if health is not None:
             link, video, counters, wall = health
             out["health"] = {
@@ -295,27 +303,31 @@ class ViewFeed:
             }
         return out
 
-    def overlay_jpeg(self, quality: int = 80) -> tuple[int, bytes] | None:
-        """(frame number, JPEG) of the latest frame with detections and particles drawn; each
-        frame is drawn and encoded at most once (per quality); None before the first frame."""
+    def overlay_jpeg(self, quality: int = 80, max_width: int = 0) -> tuple[int, bytes] | None:
+        """(frame number, JPEG) of the latest frame with detections and particles drawn, scaled
+        down to ``max_width`` pixels when wider (0: full size); each frame is drawn and encoded
+        at most once (per quality); None before the first frame."""
         import cv2
 
         fr = self._take()
         if fr is None:
             return None
         with self._jpeg_lock:
-            if self._jpeg is not None and self._jpeg[:2] == (fr.number, quality):
+            if self._jpeg is not None and self._jpeg[:3] == (fr.number, quality, max_width):
                 self.counters["jpeg_reused"] += 1
-                return fr.number, self._jpeg[2]
+                return fr.number, self._jpeg[3]
             h = fr.result.entropy
             label = f"t={fr.time_s:7.1f}s H={h:5.2f} {fr.engagement or ''}"
             img = draw_overlay(fr.image, self.camera, fr.particles, fr.pose, fr.result, label)
+            if 0 < max_width < img.shape[1]:
+                size = (max_width, round(img.shape[0] * max_width / img.shape[1]))
+                img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
             ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
             if not ok:
                 return None
-            self._jpeg = (fr.number, quality, buf.tobytes())
+            self._jpeg = (fr.number, quality, max_width, buf.tobytes())
             self.counters["jpeg_encoded"] += 1
-            return fr.number, self._jpeg[2]
+            return fr.number, self._jpeg[3]
 
 
 def frame_view(fr: LatestFrame | None, camera: CameraModel, max_particles: int) -> dict[str, Any]:
@@ -340,7 +352,7 @@ def frame_view(fr: LatestFrame | None, camera: CameraModel, max_particles: int) 
             "pitch": round(pose.pitch, 4),
         },
         "footprint": [] if fp.empty else rounded_ne(fp.polygon),
-        "particles": thin_particles(fr.particles, max_particles),
+        "particles": pack_particles(thin_particles(fr.particles, max_particles)),
         "estimate": sigma_ellipse(res.mean_ne, res.cov_ne, 2.0),
         "detections": {
             "count": len(res.detections),

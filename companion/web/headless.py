@@ -8,6 +8,7 @@ a page that needed a CDN would show it (loopback bypasses the proxy).
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -28,7 +29,9 @@ def find_browser() -> tuple[str, str] | None:
 class HeadlessChromium:
     """One headless Chromium session (a fresh profile in a temporary folder); close() ends it."""
 
-    def __init__(self, width: int = 1400, height: int = 900) -> None:
+    def __init__(self, width: int = 1400, height: int = 900, nice: int = 0) -> None:
+        """``nice`` > 0 runs the browser at that lower CPU priority: a stand-in for the
+        operator's own computer, where the browser does not compete with the companion."""
         found = find_browser()
         if found is None:
             raise RuntimeError("no chromium + chromedriver on PATH (Debian: chromium-driver)")
@@ -53,7 +56,9 @@ class HeadlessChromium:
             f"--proxy-server={NO_NETWORK_PROXY}",
         ):
             opts.add_argument(arg)
-        self.driver: Any = webdriver.Chrome(service=Service(found[1]), options=opts)
+        popen_kw = {"preexec_fn": lambda: os.nice(nice)} if nice > 0 else {}
+        service = Service(found[1], popen_kw=popen_kw)
+        self.driver: Any = webdriver.Chrome(service=service, options=opts)
         self.driver.set_page_load_timeout(30)
 
     def open(self, url: str) -> None:

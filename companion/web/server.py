@@ -31,6 +31,9 @@ from companion.web.shapes import jsonable
 log = logging.getLogger(__name__)
 STATIC_DIR = Path(__file__).resolve().parent / "static"
 SLOW_CLIENT_S = 30.0  # a client that takes no bytes for this long is disconnected
+HISTORIES_S = 1.0  # the event stream carries the histories (path, entropy, costs) this often
+VIDEO_WIDTH = 480  # the MJPEG is scaled down to this width (the page shows it about this size)
+VIDEO_HZ = 5.0  # the MJPEG's most frames per second (the camera's rate when lower)
 START_TIMEOUT_S = 10.0
 JOIN_TIMEOUT_S = 5.0
 CSP = (
@@ -97,8 +100,10 @@ class WebView:
         port: int = 0,
         *,
         control: WebControl | None = None,
-        update_hz: float = 10.0,
+        update_hz: float = 6.0,
         jpeg_quality: int = 80,
+        video_width: int = VIDEO_WIDTH,
+        video_hz: float = VIDEO_HZ,
     ) -> None:
         if not update_hz > 0.0:
             raise ValueError(f"update_hz must be > 0, got {update_hz}")
@@ -108,6 +113,8 @@ class WebView:
         self.control = control
         self.update_hz = float(update_hz)
         self.jpeg_quality = int(jpeg_quality)
+        self.video_width = int(video_width)
+        self.video_hz = float(video_hz)
         self.url = ""
         self.counters: dict[str, int] = dict.fromkeys(SERVER_COUNTERS, 0)
         self.sse_open = 0
@@ -234,9 +241,9 @@ class WebView:
         body = await asyncio.to_thread(self._encode)
         return web.Response(body=body, content_type="application/json", headers=NO_CACHE)
 
-    def _encode(self) -> bytes:
+    def _encode(self, histories: bool = True) -> bytes:
         """One snapshot as JSON bytes (the feed's state plus the server's own counters)."""
-        snap = self.feed.snapshot()
+        snap = self.feed.snapshot(histories)
         snap["server"] = {**self.counters, "sse_open": self.sse_open, "mjpeg_open": self.mjpeg_open}
         try:
             text = json.dumps(snap, separators=(",", ":"), allow_nan=False)
@@ -251,13 +258,17 @@ class WebView:
         period = 1.0 / self.update_hz
         due = loop.time()
         version, built, data, collected = -1, -1e9, b"", -1e9
+        histories_at = -1e9
         while True:
             now = loop.time()
             try:
                 if self.sse_open > 0:
                     if self.feed.version != version or now - built >= 1.0:
                         version, built = self.feed.version, now
-                        data = b"data: " + await asyncio.to_thread(self._encode) + b"\n\n"
+                        full = now - histories_at >= HISTORIES_S
+                        histories_at = now if full else histories_at
+                        body = await asyncio.to_thread(self._encode, full)
+                        data = b"data: " + body + b"\n\n"
                     await self._latest.publish(data)
                 elif now - collected >= 1.0:
                     collected = now
@@ -311,7 +322,7 @@ class WebView:
         )
         await resp.prepare(request)
         loop = asyncio.get_running_loop()
-        period = 1.0 / min(max(self.feed.camera.rate_hz, 0.5), 60.0)
+        period = 1.0 / min(max(self.feed.camera.rate_hz, 0.5), self.video_hz, 60.0)
         poll = min(period / 4.0, 0.05)
         self.mjpeg_open += 1
         self.counters["mjpeg_connections"] += 1
@@ -324,7 +335,9 @@ class WebView:
                     await asyncio.sleep(poll)
                     continue
                 sent = loop.time()
-                got = await asyncio.to_thread(self.feed.overlay_jpeg, self.jpeg_quality)
+                got = await asyncio.to_thread(
+                    self.feed.overlay_jpeg, self.jpeg_quality, self.video_width
+                )
                 if got is not None and got[0] != last:
                     last, jpeg = got
                     head = b"Content-Type: image/jpeg\r\nContent-Length: %d\r\n\r\n" % len(jpeg)

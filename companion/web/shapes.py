@@ -3,6 +3,7 @@ values made safe for ``json.dumps(allow_nan=False)`` (a browser's JSON.parse rej
 
 from __future__ import annotations
 
+import base64
 import math
 from collections.abc import Mapping
 from typing import Any
@@ -77,6 +78,29 @@ def thin_particles(particles: ParticleSet, max_points: int) -> dict[str, Any]:
         "e": p[:, 1].tolist(),
         "a": np.round(np.maximum(alpha, 0.01), 2).tolist(),
         "total": int(particles.n),
+    }
+
+
+def pack_particles(thin: dict[str, Any]) -> dict[str, Any]:
+    """The thinned particles for the wire: float32 triples (north, east, alpha), little-endian,
+    base64 (a few KB that the page decodes with atob; JSON numbers were the slowest part of an
+    update, on the companion's thread and in the browser)."""
+    arr = np.column_stack([thin["n"], thin["e"], thin["a"]]).astype("<f4")
+    return {
+        "packed": base64.b64encode(arr.tobytes()).decode("ascii"),
+        "count": len(arr),
+        "total": thin["total"],
+    }
+
+
+def unpack_particles(packed: dict[str, Any]) -> dict[str, Any]:
+    """``pack_particles`` undone (what the page does), for tests and tools."""
+    arr = np.frombuffer(base64.b64decode(packed["packed"]), "<f4").reshape(-1, 3)
+    return {
+        "n": arr[:, 0].tolist(),
+        "e": arr[:, 1].tolist(),
+        "a": arr[:, 2].tolist(),
+        "total": packed["total"],
     }
 
 

@@ -11,7 +11,7 @@ import pytest
 
 from companion.pipeline.plots import realised_cost
 from companion.tracking.particles import ParticleSet
-from companion.web.shapes import thin_particles
+from companion.web.shapes import pack_particles, thin_particles, unpack_particles
 from tests.web.frames import (
     CFG,
     image_at,
@@ -42,7 +42,8 @@ def test_a_snapshot_holds_the_frame_the_plan_and_the_health():
     fp = CFG.camera.footprint(pose).polygon
     assert len(fp) >= 3
     assert np.asarray(snap["footprint"]) == pytest.approx(fp, abs=0.05)
-    assert len(snap["particles"]["n"]) == ps.n == snap["particles"]["total"]
+    parts = unpack_particles(snap["particles"])
+    assert len(parts["n"]) == snap["particles"]["count"] == ps.n == parts["total"]
     est = snap["estimate"]
     assert est["ne"] == pytest.approx(ps.mean(), abs=0.01)
     axes = 2.0 * np.sqrt(np.linalg.eigvalsh(ps.cov()))[::-1]
@@ -95,7 +96,7 @@ def test_the_feed_thins_to_its_max_particles():
     feed = make_feed(max_particles=300)
     ps = particles_at(0.0, n=5000)
     feed.frame(1.0, image_at(0), pose_at(1.0), result_for(1.0, ps), ps, None)
-    assert 0 < len(feed.snapshot()["particles"]["n"]) <= 300
+    assert 0 < len(unpack_particles(feed.snapshot()["particles"])["n"]) <= 300
 
 
 def test_frames_replaced_before_any_consumer_took_them_are_superseded():
@@ -160,3 +161,34 @@ def test_a_clock_restart_starts_the_histories_again():
     snap = feed.snapshot()
     assert snap["entropy"]["t"][0] == 0.0 and snap["feed"]["history_restarts"] == 1
     assert len(snap["path"]) == 1
+
+
+def test_a_snapshot_without_histories_leaves_only_the_series_out():
+    feed = make_feed()
+    for k in range(5):
+        publish(feed, k)
+    full, light = feed.snapshot(), feed.snapshot(histories=False)
+    assert full["histories"] is True and light["histories"] is False
+    assert {"path", "entropy", "costs"} <= set(full) and not {"path", "entropy", "costs"} & set(
+        light
+    )
+    same = set(full) - {"path", "entropy", "costs", "histories", "feed"}
+    assert {k for k in same if full[k] != light[k]} <= {"frame_age_s"}
+
+
+def test_the_overlay_can_be_scaled_down_for_the_page():
+    feed = make_feed()
+    publish(feed, 0)
+    _, jpeg = feed.overlay_jpeg(80, max_width=320)
+    img = cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)
+    assert img.shape[1] == 320 and img.shape[0] == round(CFG.camera.height * 320 / CFG.camera.width)
+    assert feed.overlay_jpeg(80)[1] != jpeg  # full size is another encoding
+
+
+def test_packed_particles_round_trip_to_float32():
+    ps = particles_at(0.0, n=50)
+    thin = thin_particles(ps, 2000)
+    back = unpack_particles(pack_particles(thin))
+    assert back["total"] == 50 and len(back["n"]) == 50
+    for key in ("n", "e", "a"):
+        assert np.allclose(back[key], thin[key], rtol=1e-6, atol=1e-3)

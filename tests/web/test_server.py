@@ -20,7 +20,7 @@ import cv2
 import numpy as np
 import pytest
 
-from companion.web.server import STATIC_DIR, WebControl, WebView
+from companion.web.server import STATIC_DIR, VIDEO_WIDTH, WebControl, WebView
 from tests.web.frames import CFG, Producer, make_feed, publish
 
 ROUTES = ("/", "/events", "/state.json", "/video.mjpeg", "/control/engage", "/control/release")
@@ -113,7 +113,7 @@ def test_events_come_at_the_update_rate_and_change():
         frames = [m["frame"] for m in msgs]
         # a stream of fresh states (the rate itself is measured by benchmarks/web_view.py)
         assert len(set(frames)) >= 10 and frames == sorted(frames)
-        assert msgs[-1]["particles"]["n"] and msgs[-1]["uav"] is not None
+        assert msgs[-1]["particles"]["count"] > 0 and msgs[-1]["uav"] is not None
         status, body, _ = get(view, "/state.json")
         assert status == 200 and json.loads(body)["frame"] >= frames[-1]
 
@@ -143,7 +143,8 @@ def test_the_video_is_a_stream_of_jpeg_overlays():
         assert len(set(parts)) == 3  # a new part only for a new frame
         for part in parts:
             img = cv2.imdecode(np.frombuffer(part, np.uint8), cv2.IMREAD_COLOR)
-            assert img.shape == (CFG.camera.height, CFG.camera.width, 3)
+            w = min(VIDEO_WIDTH, CFG.camera.width)  # scaled down to the page's size
+            assert img.shape == (round(CFG.camera.height * w / CFG.camera.width), w, 3)
         assert feed.counters["jpeg_encoded"] >= 3
 
 

@@ -24,6 +24,16 @@
   const $ = (id) => document.getElementById(id);
   let scene = null;
   let state = null;
+  // the slowly growing series come once a second (snapshot.histories); kept between messages
+  const hist = {
+    path: [],
+    entropy: { t: [], h: [] },
+    costs: { t: [], predicted: [], bound: [], realised: [] },
+    truthPath: [],
+  };
+  let chartsDirty = true;
+  let tablesAt = 0;
+  let frameRequested = false;
 
   // ---- canvases ----------------------------------------------------------------------------
   function fit(canvas) {
@@ -55,13 +65,14 @@
 
   // ---- the map: local metres, north up, x = east -------------------------------------------
   const view = { n: 0, e: 0, spanN: 0, spanE: 0, ready: false };
+  const RECENT_PATH_POINTS = 80; // about 20 s of the path (4 points a second)
 
   function interest(s) {
     const pts = [];
     const add = (p) => { if (p && isFinite(p[0]) && isFinite(p[1])) pts.push(p); };
     // the roads are the background: the view follows the aircraft and the belief
     if (s.uav) add(s.uav.ne);
-    (s.path || []).forEach(add);
+    (s.path || []).slice(-RECENT_PATH_POINTS).forEach(add); // the recent path, not the flight
     (s.footprint || []).forEach(add);
     if (s.estimate) s.estimate.ellipse.forEach(add);
     if (s.plan) s.plan.path.forEach(add);
@@ -83,27 +94,58 @@
     return p;
   }
 
+  // The view moves in steps, not continuously: it is re-framed (1.5x the region of interest)
+  // only when that region leaves the middle 80 % of the view or shrinks below a third of it.
+  // A still view lets the roads be drawn once into a layer and copied (cheap on a companion
+  // computer's browser, and a steady map to read).
+  function reframe(box) {
+    const inside = view.ready &&
+      Math.abs(box.n - view.n) + box.spanN / 2 <= 0.4 * view.spanN &&
+      Math.abs(box.e - view.e) + box.spanE / 2 <= 0.4 * view.spanE &&
+      Math.max(box.spanN / view.spanN, box.spanE / view.spanE) >= 1 / 3;
+    if (inside) return;
+    view.n = box.n;
+    view.e = box.e;
+    view.spanN = 1.5 * box.spanN;
+    view.spanE = 1.5 * box.spanE;
+    view.ready = true;
+  }
+
+  const roadLayer = { canvas: document.createElement("canvas"), key: "" };
+
+  function drawRoads(ctx, w, h, mpp, toPx) {
+    if (!scene) return;
+    const dpr = window.devicePixelRatio || 1;
+    const key = [w, h, dpr, view.n, view.e, mpp].join(",");
+    const layer = roadLayer.canvas;
+    if (roadLayer.key !== key) {
+      layer.width = Math.round(w * dpr);
+      layer.height = Math.round(h * dpr);
+      const lc = layer.getContext("2d");
+      lc.setTransform(dpr, 0, 0, dpr, 0, 0);
+      lc.lineCap = "round";
+      lc.lineJoin = "round";
+      lc.strokeStyle = "#4a505a";
+      scene.roads.forEach((r) => {
+        lc.lineWidth = Math.max(2, r.width_m / mpp);
+        if (polyline(lc, r.points, toPx, false)) lc.stroke();
+      });
+      roadLayer.key = key;
+    }
+    ctx.drawImage(layer, 0, 0, w, h);
+  }
+
   function drawMap(s) {
     const { ctx, w, h } = fit($("map"));
     const box = interest(s);
-    if (box) {
-      const a = view.ready ? 0.25 : 1;
-      for (const k of ["n", "e", "spanN", "spanE"]) view[k] += a * (box[k] - view[k]);
-      view.ready = true;
-    }
+    if (box) reframe(box);
     if (!view.ready) return;
-    const mpp = 1.1 * Math.max(view.spanE / w, view.spanN / h);
+    const mpp = Math.max(view.spanE / w, view.spanN / h);
     const toPx = (n, e) => [w / 2 + (e - view.e) / mpp, h / 2 - (n - view.n) / mpp];
 
     ctx.lineCap = "round";
     ctx.lineJoin = "round";
-    if (scene) {
-      ctx.strokeStyle = "#4a505a";
-      scene.roads.forEach((r) => {
-        ctx.lineWidth = Math.max(2, r.width_m / mpp);
-        if (polyline(ctx, r.points, toPx, false)) ctx.stroke();
-      });
-    }
+    drawRoads(ctx, w, h, mpp, toPx);
     stats.footprintDrawn = false;
     if (polyline(ctx, s.footprint, toPx, true) && s.footprint.length >= 3) {
       ctx.fillStyle = "rgba(255, 214, 10, 0.16)";
@@ -116,13 +158,18 @@
     let drawn = 0;
     const pa = s.particles;
     if (pa) {
-      ctx.fillStyle = "#c77dff";
+      // four opacity levels by weight, one path each: a few fills instead of one per particle
+      const levels = [new Path2D(), new Path2D(), new Path2D(), new Path2D()];
       for (let i = 0; i < pa.n.length; i++) {
         const q = toPx(pa.n[i], pa.e[i]);
-        ctx.globalAlpha = 0.15 + 0.85 * pa.a[i];
-        ctx.fillRect(q[0] - 1, q[1] - 1, 2.2, 2.2);
+        levels[Math.min(3, Math.floor(4 * pa.a[i]))].rect(q[0] - 1, q[1] - 1, 2.2, 2.2);
         drawn++;
       }
+      ctx.fillStyle = "#c77dff";
+      levels.forEach((path, k) => {
+        ctx.globalAlpha = 0.15 + 0.85 * (k + 0.5) / 4;
+        ctx.fill(path);
+      });
       ctx.globalAlpha = 1;
     }
     stats.particlesDrawn = drawn;
@@ -149,7 +196,9 @@
     }
     ctx.strokeStyle = "#4aa3ff";
     ctx.lineWidth = 1.5;
-    if (polyline(ctx, s.path, toPx, false)) ctx.stroke();
+    // the path comes once a second: join it to the aircraft's position of this update
+    const path = s.uav && s.path.length ? s.path.concat([s.uav.ne]) : s.path;
+    if (polyline(ctx, path, toPx, false)) ctx.stroke();
     if (s.estimate) {
       ctx.strokeStyle = "#ff4d4d";
       ctx.lineWidth = 1.5;
@@ -295,18 +344,31 @@
     return String(v);
   }
 
+  // tables are built once per set of keys and then only their values change (no re-layout of
+  // the whole panel at every update)
+  const tables = {};
   function table(title, obj) {
-    const t = document.createElement("table");
-    const cap = document.createElement("caption");
-    cap.textContent = title;
-    t.appendChild(cap);
-    Object.keys(obj || {}).sort().forEach((k) => {
-      const tr = t.insertRow();
-      const a = tr.insertCell();
-      const b = tr.insertCell();
-      a.textContent = k;
-      b.textContent = fmt(obj[k]);
-      b.className = "v";
+    const keys = Object.keys(obj || {}).sort();
+    const sig = keys.join("\u0001");
+    let t = tables[title];
+    if (!t || t.sig !== sig) {
+      const el = document.createElement("table");
+      const cap = document.createElement("caption");
+      cap.textContent = title;
+      el.appendChild(cap);
+      const cells = {};
+      keys.forEach((k) => {
+        const tr = el.insertRow();
+        tr.insertCell().textContent = k;
+        const b = tr.insertCell();
+        b.className = "v";
+        cells[k] = b;
+      });
+      t = tables[title] = { el: el, sig: sig, cells: cells, fresh: true };
+    }
+    keys.forEach((k) => {
+      const text = fmt(obj[k]);
+      if (t.cells[k].textContent !== text) t.cells[k].textContent = text;
     });
     return t;
   }
@@ -335,17 +397,67 @@
       table("view feed", s.feed),
       table("view server", s.server),
     ];
-    $("tables").replaceChildren(...parts);
+    if (parts.some((t) => t.fresh)) {
+      $("tables").replaceChildren(...parts.map((t) => t.el));
+      parts.forEach((t) => { t.fresh = false; });
+    }
   }
 
-  function render(s) {
+  // the particles come as base64 float32 triples (north, east, alpha)
+  function unpack(p) {
+    if (!p || !p.packed) return null;
+    const bytes = Uint8Array.from(atob(p.packed), (c) => c.charCodeAt(0));
+    const f = new Float32Array(bytes.buffer);
+    const k = p.count;
+    const n = new Float32Array(k), e = new Float32Array(k), a = new Float32Array(k);
+    for (let i = 0; i < k; i++) { n[i] = f[3 * i]; e[i] = f[3 * i + 1]; a[i] = f[3 * i + 2]; }
+    return { n: n, e: e, a: a, total: p.total };
+  }
+
+  function merge(s) {
+    s.particles = unpack(s.particles);
+    if (s.histories) {
+      hist.path = s.path || [];
+      hist.entropy = s.entropy || hist.entropy;
+      hist.costs = s.costs || hist.costs;
+      hist.truthPath = (s.truth && s.truth.path) || [];
+      chartsDirty = true;
+    }
+    s.path = hist.path;
+    s.entropy = hist.entropy;
+    s.costs = hist.costs;
+    if (s.truth) s.truth.path = hist.truthPath;
+    const planAt = s.plan ? s.plan.time_s : null;
+    if (!state || !state.plan || state.plan.time_s !== planAt) chartsDirty = true;
+    return s;
+  }
+
+  // one draw per animation frame at most; charts when their data changed, tables twice a second
+  function schedule() {
+    if (frameRequested) return;
+    frameRequested = true;
+    requestAnimationFrame(() => {
+      frameRequested = false;
+      if (state) render(state);
+    });
+  }
+
+  function render(s, all) {
+    const now = performance.now();
+    const draws = [drawMap];
+    if (chartsDirty || all) draws.push(drawEntropy, drawCosts, drawPDetect);
+    if (now - tablesAt >= 500 || all) {
+      draws.push(drawTables);
+      tablesAt = now;
+    }
+    chartsDirty = false;
     $("engagement").textContent = "engagement: " + (s.engagement || "-");
     $("clock").textContent = "t = " + (s.time_s === null ? "-" : s.time_s.toFixed(1) + " s");
     const status = $("status");
     const stale = s.frame_age_s === null || s.frame_age_s > 2;
     status.textContent = stale ? "no recent frame" : "live";
     status.className = "badge " + (stale ? "stale" : "live");
-    for (const draw of [drawMap, drawEntropy, drawCosts, drawPDetect, drawTables]) {
+    for (const draw of draws) {
       try {
         draw(s);
       } catch (e) {
@@ -422,14 +534,16 @@
       $("status").className = "badge down";
     };
     es.onmessage = (ev) => {
+      let s;
       try {
-        state = JSON.parse(ev.data);
+        s = JSON.parse(ev.data);
       } catch (e) {
         report("update: " + e.message);
         return;
       }
+      state = merge(s);
       stats.updates++;
-      render(state);
+      schedule();
     };
   }
 
@@ -444,7 +558,7 @@
     });
   }
 
-  window.addEventListener("resize", () => { if (state) render(state); });
+  window.addEventListener("resize", () => { if (state) render(state, true); });
   watchVideo();
   start();
 })();
