@@ -6,8 +6,6 @@ from __future__ import annotations
 import json
 import signal
 import socket
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -16,6 +14,7 @@ import numpy as np
 import pytest
 
 from tests.link.fake_autopilot import PX4_HOLD, PX4_OFFBOARD, FakeAutopilot
+from tests.sitl.conftest import CompanionProcess
 
 ROOT = Path(__file__).resolve().parents[2]
 ARDUPILOT, PX4 = 3, 12
@@ -41,40 +40,15 @@ def video(tmp_path_factory) -> Path:
     return path
 
 
-class Companion:
-    def __init__(self, port: int, video: Path, out: Path, *extra: str) -> None:
-        self.out = out
-        self.log = (out.parent / f"{out.name}.log").open("w")
-        cmd = [
-            sys.executable,
-            "-m",
-            "companion",
-            "run",
-            "--connect",
-            f"udpin:127.0.0.1:{port}",
-            "--video",
-            str(video),
-            "--out",
-            str(out),
-            "--no-overlay",
-            *extra,
-        ]
-        self.proc = subprocess.Popen(
-            cmd, cwd=ROOT, stdout=self.log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
-        )
+def start_companion(port: int, video: Path, out: Path, *extra: str) -> CompanionProcess:
+    args = ["--connect", f"udpin:127.0.0.1:{port}", "--video", str(video), "--no-overlay"]
+    return CompanionProcess([*args, *extra], out)
 
-    def stop(self) -> dict:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGINT)
-            try:
-                self.proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=5)
-        self.log.close()
-        text = (self.out.parent / f"{self.out.name}.log").read_text()
-        assert self.proc.returncode == 0, text
-        return json.loads((self.out / "summary.json").read_text())
+
+def finish(comp: CompanionProcess) -> dict:
+    """Stop the companion cleanly (SIGINT) and return its summary; it must exit 0."""
+    assert comp.stop() == 0, comp.log()
+    return comp.summary()
 
 
 def _rate(times: list[float]) -> float:
@@ -93,12 +67,12 @@ def _wait(cond, timeout_s: float) -> bool:
 def test_px4_streams_setpoints_before_and_after_offboard(tmp_path, video):
     port = _free_udp_port()
     ap = FakeAutopilot(port, PX4, PX4_HOLD)
-    comp = Companion(port, video, tmp_path / "px4", "--engage")
+    comp = start_companion(port, video, tmp_path / "px4", "--engage")
     try:
         assert _wait(lambda: ap.custom_mode == PX4_OFFBOARD, 25), ap.received[-20:]
         time.sleep(3.0)
     finally:
-        summary = comp.stop()
+        summary = finish(comp)
         ap.close()
     assert summary["autopilot_profile"] == "px4"
     switch_t = next(t for t, p in ap.mode_commands if int(p[1]) == 6)
@@ -115,7 +89,7 @@ def test_px4_streams_setpoints_before_and_after_offboard(tmp_path, video):
 def test_advisory_mode_sends_no_setpoint(tmp_path, video):
     port = _free_udp_port()
     ap = FakeAutopilot(port, ARDUPILOT, 12)
-    comp = Companion(port, video, tmp_path / "advisory")
+    comp = start_companion(port, video, tmp_path / "advisory")
     try:
         assert _wait(
             lambda: (
@@ -126,7 +100,7 @@ def test_advisory_mode_sends_no_setpoint(tmp_path, video):
         )
         time.sleep(2.0)
     finally:
-        summary = comp.stop()
+        summary = finish(comp)
         ap.close()
     assert "SET_ATTITUDE_TARGET" not in ap.received
     assert ap.mode_commands == [] and ap.custom_mode == 12
@@ -137,14 +111,14 @@ def test_advisory_mode_sends_no_setpoint(tmp_path, video):
 def test_release_on_pilot_mode_change(tmp_path, video):
     port = _free_udp_port()
     ap = FakeAutopilot(port, ARDUPILOT, 12)
-    comp = Companion(port, video, tmp_path / "release", "--engage")
+    comp = start_companion(port, video, tmp_path / "release", "--engage")
     try:
         assert _wait(lambda: ap.custom_mode == 15 and len(ap.setpoints) > 10, 25)
         ap.custom_mode = 5  # the pilot takes over in FBWA
         changed = time.monotonic()
         time.sleep(3.5)
     finally:
-        summary = comp.stop()
+        summary = finish(comp)
         ap.close()
     late = [t for t, _ in ap.setpoints if t > changed + 2.0]
     assert late == []  # stopped streaming (the heartbeat carrying the change comes at 1 Hz)
@@ -155,7 +129,7 @@ def test_release_on_pilot_mode_change(tmp_path, video):
 def test_heartbeat_loss_stops_commanding_and_waits_to_be_told(tmp_path, video):
     port = _free_udp_port()
     ap = FakeAutopilot(port, ARDUPILOT, 12)
-    comp = Companion(port, video, tmp_path / "loss", "--engage")
+    comp = start_companion(port, video, tmp_path / "loss", "--engage")
     try:
         assert _wait(lambda: ap.custom_mode == 15 and len(ap.setpoints) > 10, 25)
         time.sleep(2.5)  # the GUIDED heartbeat has arrived: engaged
@@ -170,7 +144,7 @@ def test_heartbeat_loss_stops_commanding_and_waits_to_be_told(tmp_path, video):
         comp.proc.send_signal(signal.SIGUSR1)  # told to engage again
         assert _wait(lambda: any(t > back + 3.0 for t, _ in ap.setpoints), 10)
     finally:
-        summary = comp.stop()
+        summary = finish(comp)
         ap.close()
     # the companion decided within 1 s of the silence (its history is on the same monotonic clock)
     loss_t = next(t for t, s in summary["engagement_history"] if s == "link_lost")
@@ -201,12 +175,12 @@ def test_speed_law_kept_inside_the_autopilots_airspeed_limits(tmp_path, video):
     port = _free_udp_port()
     params = {"ARSPD_FBW_MIN": 16.0, "ARSPD_FBW_MAX": 20.0}
     ap = FakeAutopilot(port, ARDUPILOT, 12, params)
-    comp = Companion(port, video, tmp_path / "speed", "--engage", "--config", str(cfg))
+    comp = start_companion(port, video, tmp_path / "speed", "--engage", "--config", str(cfg))
     try:
         assert _wait(lambda: ap.custom_mode == 15 and len(ap.speed_commands) >= 1, 25)
         time.sleep(2.0)
     finally:
-        summary = comp.stop()
+        summary = finish(comp)
         ap.close()
     assert {"AIRSPEED_MIN", "AIRSPEED_MAX", "ARSPD_FBW_MIN", "ARSPD_FBW_MAX"} <= set(
         ap.param_requests

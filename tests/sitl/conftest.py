@@ -74,6 +74,40 @@ class SitlProcess:
         return json.loads((self.out / "summary.json").read_text())
 
 
+class CompanionProcess:
+    """`companion run ARGS... --out OUT` started with Popen (console in OUT.log beside OUT);
+    stopped by PID with bounded waits."""
+
+    def __init__(self, args: list[str], out: Path) -> None:
+        self.out = out
+        self.log_path = out.parent / f"{out.name}.log"
+        self._log = self.log_path.open("w")
+        cmd = [sys.executable, "-m", "companion", "run", *args, "--out", str(out)]
+        self.proc = subprocess.Popen(
+            cmd, cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+        )
+
+    def log(self) -> str:
+        if not self._log.closed:
+            self._log.flush()
+        return self.log_path.read_text()
+
+    def stop(self, sig: int = signal.SIGINT, timeout_s: float = 20.0) -> int:
+        """``sig`` (a clean stop: hand-back, summary), then SIGKILL after timeout_s."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout=timeout_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(timeout=5)
+        self._log.close()
+        return self.proc.returncode
+
+    def summary(self) -> dict:
+        return json.loads((self.out / "summary.json").read_text())
+
+
 @pytest.fixture
 def sitl(tmp_path: Path) -> Iterator:
     """Factory: start `flightsim run ARGS...`; every process started is stopped afterwards."""

@@ -6,14 +6,12 @@ from __future__ import annotations
 import json
 import signal
 import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from tests.sitl.conftest import ROOT, free_port
+from tests.sitl.conftest import ROOT, CompanionProcess, free_port
 
 SCENARIO = ROOT / "tests" / "data" / "e2e_track.toml"
 
@@ -44,29 +42,10 @@ def test_companion_acquires_and_tracks(sitl, tmp_path):
     mav_port, video_port = free_port(), free_port(socket.SOCK_STREAM)
     # the companion starts first and waits for the sim's heartbeat: the filter's prior then
     # holds the car (which drives off while a late companion is still starting)
-    out = tmp_path / "companion"
-    cmd = [
-        sys.executable,
-        "-m",
-        "companion",
-        "run",
-        "--connect",
-        f"udpin:127.0.0.1:{mav_port}",
-        "--video",
-        f"sim://127.0.0.1:{video_port}",
-        "--config",
-        str(SCENARIO),
-        "--engage",
-        "--out",
-        str(out),
-        "--duration",
-        "65",
-        "--no-overlay",
-    ]
-    log = (tmp_path / "companion.log").open("w")
-    proc = subprocess.Popen(
-        cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
-    )
+    args = ["--connect", f"udpin:127.0.0.1:{mav_port}", "--video", f"sim://127.0.0.1:{video_port}"]
+    args += ["--config", str(SCENARIO), "--engage", "--duration", "65", "--no-overlay"]
+    comp = CompanionProcess(args, tmp_path / "companion")
+    out = comp.out
     try:
         sim = sitl(
             str(SCENARIO),
@@ -81,18 +60,11 @@ def test_companion_acquires_and_tracks(sitl, tmp_path):
             name="sim",
         )
         sim.wait_ready()
-        rc = proc.wait(timeout=120)
+        rc = comp.proc.wait(timeout=120)
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=5)
-        log.close()
+        comp.stop(signal.SIGTERM, timeout_s=15)
     sim.stop()
-    text = (tmp_path / "companion.log").read_text()
+    text = comp.log()
     assert rc == 0, text
     summary = json.loads((out / "summary.json").read_text())
     assert summary["handed_back"] is True  # GUIDED -> LOITER on exit

@@ -8,8 +8,6 @@ import json
 import re
 import signal
 import socket
-import subprocess
-import sys
 import time
 import urllib.error
 import urllib.request
@@ -18,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from companion.web.headless import HeadlessChromium, find_browser
-from tests.sitl.conftest import ROOT, free_port
+from tests.sitl.conftest import ROOT, CompanionProcess, free_port
 
 SCENARIO = ROOT / "tests" / "data" / "e2e_track.toml"
 URL_LINE = re.compile(r"web view at (http://127\.0\.0\.1:\d+/)")
@@ -44,56 +42,19 @@ def _post(url: str) -> int:
         return exc.code
 
 
-class Companion:
-    """`companion run` as a real process (stopped by its PID with bounded waits)."""
+def start_companion(
+    tmp_path: Path, mav_port: int, video_port: int, truth: Path
+) -> CompanionProcess:
+    """`companion run --web 127.0.0.1:0` (its URL is printed in its log) on the e2e scenario."""
+    args = ["--connect", f"udpin:127.0.0.1:{mav_port}", "--video", f"sim://127.0.0.1:{video_port}"]
+    args += ["--config", str(SCENARIO), "--duration", "60", "--no-overlay"]
+    args += ["--web", "127.0.0.1:0", "--web-truth", str(truth)]
+    return CompanionProcess(args, tmp_path / "companion")
 
-    def __init__(self, tmp_path: Path, mav_port: int, video_port: int, truth: Path) -> None:
-        self.out = tmp_path / "companion"
-        self.log_path = tmp_path / "companion.log"
-        self._log = self.log_path.open("w")
-        cmd = [
-            sys.executable,
-            "-m",
-            "companion",
-            "run",
-            "--connect",
-            f"udpin:127.0.0.1:{mav_port}",
-            "--video",
-            f"sim://127.0.0.1:{video_port}",
-            "--config",
-            str(SCENARIO),
-            "--out",
-            str(self.out),
-            "--duration",
-            "60",
-            "--no-overlay",
-            "--web",
-            "127.0.0.1:0",
-            "--web-truth",
-            str(truth),
-        ]
-        self.proc = subprocess.Popen(
-            cmd, cwd=ROOT, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
-        )
 
-    def log(self) -> str:
-        self._log.flush()
-        return self.log_path.read_text()
-
-    def url(self) -> str | None:
-        m = URL_LINE.search(self.log())
-        return m.group(1) if m else None
-
-    def stop(self) -> int:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(timeout=5)
-        self._log.close()
-        return self.proc.returncode
+def view_url(comp: CompanionProcess) -> str | None:
+    m = URL_LINE.search(comp.log())
+    return m.group(1) if m else None
 
 
 @pytest.mark.e2e
@@ -103,7 +64,7 @@ def test_the_view_in_a_browser_shows_the_flight(sitl, tmp_path):
         pytest.skip("no chromium + chromedriver (make test installs them where it may, as root)")
     mav_port, video_port = free_port(), free_port(socket.SOCK_STREAM)
     sim_out = tmp_path / "sim"
-    comp = Companion(tmp_path, mav_port, video_port, sim_out / "truth.jsonl")
+    comp = start_companion(tmp_path, mav_port, video_port, sim_out / "truth.jsonl")
     browser = None
     try:
         sim = sitl(
@@ -119,7 +80,7 @@ def test_the_view_in_a_browser_shows_the_flight(sitl, tmp_path):
             name="sim",
         )
         sim.wait_ready()
-        url = _wait(comp.url, 60, f"the companion's web view\n{comp.log()}")
+        url = _wait(lambda: view_url(comp), 60, f"the companion's web view\n{comp.log()}")
         browser = HeadlessChromium()
         browser.open(url)
         stats = "window.viewStats || {}"
@@ -155,7 +116,7 @@ def test_the_view_in_a_browser_shows_the_flight(sitl, tmp_path):
     finally:
         if browser is not None:
             browser.close()
-        rc = comp.stop()
+        rc = comp.stop(signal.SIGTERM)
     assert rc == 0, comp.log()
     summary = json.loads((comp.out / "summary.json").read_text())
     assert summary["web_view"]["url"] == url
