@@ -6,7 +6,9 @@ tracked target, a few metres across, ahead of the aircraft). Prints and optional
 ``{"fast": {"spread": {"500": {"p50_ms", "p95_ms"}, ...}, "tight": {...}}, "faithful": {...}}``.
 
 Usage: ``benchmarks/planner.py --json out/bench/planner.json [--repeats 15] [--large-repeats 5]
-[--faithful-repeats 3]``. The machine's load average is recorded beside the figures.
+[--faithful-repeats 3] [--frames-per-step K] [--estimator NAME]``. The machine's load average
+is recorded beside the figures, and the planner's settings (estimator, frames_per_step) in
+``config``.
 """
 
 from __future__ import annotations
@@ -67,6 +69,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--large-repeats", type=int, default=5, help="timed plans above 500 particles")
     ap.add_argument("--faithful-repeats", type=int, default=3, help="timed faithful plans")
     ap.add_argument("--sizes", type=int, nargs="+", default=[500, 2000, 5000])
+    ap.add_argument(
+        "--frames-per-step", type=int, default=1, help="camera looks per horizon step (K)"
+    )
+    ap.add_argument("--estimator", default=RhcConfig.estimator, help="the planner's step entropy")
     args = ap.parse_args(argv)
     cam = CameraModel(640, 480, hfov_rad=math.radians(24.0))
     sensor = CameraSensor(cam)
@@ -78,8 +84,11 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(42)
     out: dict = {"fast": {"spread": {}, "tight": {}}, "faithful": {"spread": {}, "tight": {}}}
     out["load_average_start"] = list(os.getloadavg())
-    fast = RecedingHorizonPlanner(platform, motion, sensor, RhcConfig())
-    faithful = RecedingHorizonPlanner(platform, motion, sensor, RhcConfig(mode="faithful"))
+    common = {"frames_per_step": args.frames_per_step, "estimator": args.estimator}
+    fast = RecedingHorizonPlanner(platform, motion, sensor, RhcConfig(**common))
+    faithful = RecedingHorizonPlanner(
+        platform, motion, sensor, RhcConfig(mode="faithful", **common)
+    )
     for n in args.sizes:
         for name, pts in clouds(n, rng).items():
             reps = args.repeats if n <= 500 else args.large_repeats
@@ -92,7 +101,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"faithful {name} 500: {out['faithful'][name]['500']}", file=sys.stderr)
     out["load_average_end"] = list(os.getloadavg())
     out["cpu_count"] = os.cpu_count()
-    out["config"] = {k: getattr(fast.config, k) for k in ("mixture", "binned", "blas_threads")}
+    keys = ("mixture", "binned", "blas_threads", "frames_per_step", "estimator")
+    out["config"] = {k: getattr(fast.config, k) for k in keys}
     out["optional"] = {
         m: importlib.util.find_spec(m) is not None for m in ("numba", "threadpoolctl")
     }

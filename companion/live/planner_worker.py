@@ -62,6 +62,8 @@ class PlanController:
                 n_samples=p["n_samples"],
                 mode=p["mode"],
                 tie_break=p["tie_break"],
+                frames_per_step=cfg.frames_per_step,
+                estimator=p["estimator"],
             )
             self.planner = RecedingHorizonPlanner(self.platform, motion, sensor, rhc)
         self.prop = ProportionalController(p["gain_per_s"], p["u_max_rad_s"])

@@ -18,6 +18,7 @@ import numpy as np
 from camera.classify import ColourClassifier
 from camera.geometry import CameraModel
 from camera.target import TargetAppearance
+from companion.planning.options import PLANNER_ESTIMATORS
 from infotrack.bundled import SCENARIOS_DIR, resolve_bundled
 from infotrack.config import ConfigError, Field, in_file, load_toml, read_table
 from infotrack.geodesy import Home
@@ -93,6 +94,22 @@ PLANNER_FIELDS = (
     Field("dt_s", float, 1.0, lo=0.05, hi=10.0, doc="planning step and control period"),
     Field("n_samples", int, 20, lo=2, hi=1000, doc="sampled observation sequences N_s"),
     Field("mode", str, "fast", choices=("fast", "faithful"), doc="planner implementation"),
+    Field(
+        "frames_per_step",
+        int,
+        0,
+        lo=0,
+        hi=100,
+        doc="camera looks per horizon step, each at its own pose along the path; 0: the camera "
+        "rate times dt_s (the frames the filter will really get)",
+    ),
+    Field(
+        "estimator",
+        str,
+        "piecewise-linear",
+        choices=PLANNER_ESTIMATORS,
+        doc="the step entropy the planner scores candidates with",
+    ),
     Field(
         "tie_break",
         str,
@@ -186,6 +203,18 @@ class CompanionConfig:
     @property
     def bearing_sigma_rad(self) -> float:
         return math.radians(self.tracker["bearing_sigma_deg"])
+
+    @property
+    def camera_rate_hz(self) -> float:
+        """The camera's frame rate (``[camera] rate_hz``, 10 when unset)."""
+        return float(self.raw.get("camera", {}).get("rate_hz", 10.0) or 10.0)
+
+    @property
+    def frames_per_step(self) -> int:
+        """Looks per planner step: ``[planner] frames_per_step``, or (0) the camera rate times
+        ``dt_s``, at least 1."""
+        k = self.planner["frames_per_step"]
+        return k if k > 0 else max(1, round(self.camera_rate_hz * self.planner["dt_s"]))
 
 
 def companion_config(raw: dict, path: Path | None = None) -> CompanionConfig:

@@ -60,6 +60,7 @@ from typing import Any
 import numpy as np
 
 from companion.planning.candidates import candidate_controls
+from companion.planning.options import MIXTURES, MODES, PLANNER_ESTIMATORS, TIE_BREAKS
 from companion.planning.platform import CoordinatedTurn, PlatformState, Rollout
 from companion.planning.scoring import (
     Evaluation,
@@ -76,12 +77,8 @@ from companion.planning.tie_break import (
     tied_with_best,
 )
 from companion.tracking.camera_sensor import CameraSensor
-from companion.tracking.entropy import piecewise_linear
+from companion.tracking.entropy import get_estimator
 from companion.tracking.particles import normalize_log_weights
-
-MODES = ("fast", "faithful")
-TIE_BREAKS = ("none", "distance", "intercept")
-MIXTURES = ("float32", "exact")
 
 
 @dataclass(frozen=True)
@@ -106,6 +103,11 @@ class RhcConfig:
     # with mixture="float32": the binned (grid) mixture of ``planning.grid_mixture`` for compact
     # clouds, where its cost model says it is cheaper than the dense sum (approximate: see there)
     binned: bool = True
+    # looks (camera frames) per horizon step, at their own poses along the step, the last at the
+    # step's end: the camera rate times dt in `companion run`, 1 in the paper's experiments
+    frames_per_step: int = 1
+    # the step entropy the candidates are scored with (``PLANNER_ESTIMATORS``)
+    estimator: str = "piecewise-linear"
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -120,6 +122,12 @@ class RhcConfig:
             raise ValueError(f"tie_break must be one of {TIE_BREAKS}, got {self.tie_break!r}")
         if self.mixture not in MIXTURES:
             raise ValueError(f"mixture must be one of {MIXTURES}, got {self.mixture!r}")
+        if self.frames_per_step < 1:
+            raise ValueError(f"frames_per_step must be >= 1, got {self.frames_per_step!r}")
+        if self.estimator not in PLANNER_ESTIMATORS:
+            raise ValueError(
+                f"estimator must be one of {PLANNER_ESTIMATORS}, got {self.estimator!r}"
+            )
         if self.blas_threads is not None and self.blas_threads < 1:
             raise ValueError(f"blas_threads must be >= 1 or None, got {self.blas_threads!r}")
 
@@ -136,6 +144,7 @@ class Plan:
     step_entropy_mean: np.ndarray  # (C, T) predicted expected entropy per step
     n_samples: int
     rollout: Rollout
+    costs: np.ndarray  # (C, S) each candidate's sampled costs J^s (the predictive spread)
 
     @property
     def sequence(self) -> np.ndarray:
@@ -155,6 +164,7 @@ class Plan:
             "cost_bound": self.cost_bound.tolist(),
             "p_detect": self.p_detect.tolist(),
             "n_samples": self.n_samples,
+            "best_costs": self.costs[self.best].tolist(),
         }
 
 
@@ -174,7 +184,7 @@ class RecedingHorizonPlanner:
         self.config = config or RhcConfig()
         c = self.config
         self.candidates = candidate_controls(platform.u_max, c.n_u, c.n_c, c.horizon_steps)
-        self._estimator = piecewise_linear  # the paper's estimator; fast mode batches the same
+        self._estimator = get_estimator(c.estimator)  # faithful mode; fast mode batches it
 
     # -- public ------------------------------------------------------------------------------
     def plan(
@@ -211,6 +221,7 @@ class RecedingHorizonPlanner:
             ev.step_entropy.mean(axis=1),
             ev.costs.shape[1],
             rollout,
+            ev.costs,
         )
 
     def predicted_mean(
@@ -269,24 +280,26 @@ class RecedingHorizonPlanner:
         controls = self.platform.clip(np.atleast_2d(controls))
         x0 = np.asarray(positions, float).reshape(-1, 2)
         lw0 = normalize_log_weights(np.asarray(log_weights, float))
-        rollout = self.platform.rollout(state, controls, cfg.dt_s)
+        kl = cfg.frames_per_step
+        looks = self.platform.rollout(state, np.repeat(controls, kl, axis=1), cfg.dt_s / kl)
         if cfg.mode == "faithful":
             return evaluate_faithful(
                 x0,
                 lw0,
-                rollout,
+                looks,
                 self.motion,
                 self.sensor,
                 self._estimator,
                 cfg.dt_s,
                 rng,
                 n_samples,
+                kl,
             )
         return evaluate_fast(
             x0,
             lw0,
             controls,
-            rollout,
+            looks,
             self.motion,
             self.sensor,
             cfg.dt_s,
@@ -295,4 +308,5 @@ class RecedingHorizonPlanner:
             cfg.mixture,
             cfg.binned,
             cfg.blas_threads,
+            kl,
         )

@@ -21,8 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from camera.geometry import Pose
 from companion.planning.candidates import poses_of
+from companion.planning.looks import LookBatch, looks_log_likelihood
 from companion.planning.mixture import log_mixture
 from companion.planning.pl_entropy import entropy_columns, triangulate
 from companion.planning.platform import Rollout
@@ -76,37 +76,65 @@ def separated(costs: np.ndarray) -> bool:
 def evaluate_faithful(
     x0: np.ndarray,
     lw0: np.ndarray,
-    rollout: Rollout,
+    looks: Rollout,
     motion: Any,
     sensor: CameraSensor,
     estimator: Callable[..., float],
     dt: float,
     rng: np.random.Generator,
     n_samples: int,
+    frames_per_step: int = 1,
 ) -> Evaluation:
-    """Sampled costs of the rollout's candidates from the particles ``x0`` (N, 2) with normalised
-    log-weights ``lw0``, ``estimator`` the step entropy (``tracking.entropy.piecewise_linear``)."""
-    poses = poses_of(rollout)
-    c, t = rollout.north.shape
+    """Sampled costs of the candidates flown as ``looks`` (C, T K: the camera's poses, K =
+    ``frames_per_step`` per step, the last at the step's end) from the particles ``x0`` (N, 2)
+    with normalised log-weights ``lw0``; ``estimator`` the step entropy (a
+    ``tracking.entropy`` estimator, handed the step's log-likelihood function). Each step: predict,
+    one target drawn from the predicted set, K observations of it (eq. 11, one per look),
+    the K updates, the entropy, resample."""
+    poses = poses_of(looks)
+    k_looks = frames_per_step
+    c = looks.north.shape[0]
+    t = looks.north.shape[1] // k_looks
     ent = np.zeros((c, n_samples, t))
     det = np.zeros((c, n_samples), bool)
     for ci in range(c):
         for s in range(n_samples):
             x, lw = x0, lw0  # line 1: the prior particle set
             for k in range(t):
-                at = sensor.at(poses[ci][k])
                 x_new = motion.sample(x, dt, rng)  # line 4: predict
                 w = np.exp(lw)
-                z = at.sample(x_new, w / w.sum(), rng)  # line 5: z ~ eq. (11)
-                det[ci, s] |= z is not None
-                ll = at.log_likelihood(z, x_new)  # line 6: update
+                steps = [sensor.at(poses[ci][k * k_looks + j]) for j in range(k_looks)]
+                zs = sample_looks(steps, x_new, w / w.sum(), rng)  # line 5: z ~ eq. (11)
+                det[ci, s] |= any(z is not None for z in zs)
+                ll = sum(at.log_likelihood(z, x_new) for at, z in zip(steps, zs, strict=True))
+
+                def loglik_fn(p, steps=steps, zs=zs):
+                    return sum(at.log_likelihood(z, p) for at, z in zip(steps, zs, strict=True))
+
                 ent[ci, s, k] = estimator(  # line 7: eqs. (13)-(14)
-                    ParticleSet(x, lw), ParticleSet(x_new, lw), ll, motion, dt
+                    ParticleSet(x, lw), ParticleSet(x_new, lw), ll, motion, dt, loglik_fn
                 )
-                lw_new = normalize_log_weights(lw + ll)
+                lw_new = normalize_log_weights(lw + ll)  # line 6: update
                 idx = systematic(np.exp(lw_new), rng)  # line 8: resample
                 x, lw = x_new[idx], np.full(len(idx), -math.log(len(idx)))
     return Evaluation(ent.sum(axis=2), ent, det)
+
+
+def sample_looks(
+    looks: list, positions: np.ndarray, weights: np.ndarray, rng: np.random.Generator
+) -> list[np.ndarray | None]:
+    """Observations of one target drawn from the set (``positions``, ``weights``) by each posed
+    sensor of ``looks``: the joint predictive ``sum_i w_i prod_k p(z_k | x_i)``. One look is
+    eq. (11) itself (``sample``, the same random draws)."""
+    if len(looks) == 1:
+        return [looks[0].sample(positions, weights, rng)]
+    i = int(
+        np.minimum(
+            np.searchsorted(np.cumsum(weights), rng.random() * np.sum(weights)), len(weights) - 1
+        )
+    )
+    one = positions[i : i + 1]
+    return [at.sample(one, np.ones(1), rng) for at in looks]
 
 
 # -- the same estimator, reorganised ----------------------------------------------------------
@@ -114,7 +142,7 @@ def evaluate_fast(
     x0: np.ndarray,
     lw0: np.ndarray,
     controls: np.ndarray,
-    rollout: Rollout,
+    looks: Rollout,
     motion: Any,
     sensor: CameraSensor,
     dt: float,
@@ -123,12 +151,17 @@ def evaluate_fast(
     mixture: str = "float32",
     binned: bool = True,
     blas_threads: int | None = 1,
+    frames_per_step: int = 1,
+    column_entropy: Callable[..., np.ndarray] | None = None,
 ) -> Evaluation:
     """The estimator of ``evaluate_faithful`` for the candidates ``controls`` (C, T) flown as
-    ``rollout``, batched over candidates and samples; ``mixture`` and ``binned`` choose the mixture
-    sum (``planning.mixture.log_mixture``); BLAS runs on ``blas_threads`` threads (None: the
-    library's own) when threadpoolctl is installed."""
-    args = (x0, lw0, controls, rollout, motion, sensor, dt, rng, n_samples, mixture, binned)
+    ``looks`` (C, T K poses, K = ``frames_per_step``), batched over candidates and samples;
+    ``mixture`` and ``binned`` choose the mixture sum (``planning.mixture.log_mixture``);
+    ``column_entropy(step, logf)`` the step entropies of the columns (default: the paper's
+    piecewise-linear, ``pl_entropy.entropy_columns``); BLAS runs on ``blas_threads`` threads (None:
+    the library's own) when threadpoolctl is installed."""
+    args = (x0, lw0, controls, looks, motion, sensor, dt, rng, n_samples, mixture, binned)
+    args += (frames_per_step, column_entropy)
     if blas_threads is None or ThreadpoolController is None:
         return _fast_steps(*args)
     if not _THREADPOOLS:
@@ -137,11 +170,27 @@ def evaluate_fast(
         return _fast_steps(*args)
 
 
+@dataclass(frozen=True)
+class StepColumns:
+    """What a batched step entropy may use: the step's particles ``x`` (N, 2) drawn from
+    ``x_prev``, the triangulation of the paper's estimator, and per column the posterior
+    log-weights ``log_post`` (N, U) (unnormalised) besides the ``logf`` the caller passes."""
+
+    x: np.ndarray
+    x_prev: np.ndarray
+    triangulation: Any
+    log_post: np.ndarray
+
+
+def _pl_columns(step: StepColumns, logf: np.ndarray) -> np.ndarray:
+    return entropy_columns(step.triangulation, logf)
+
+
 def _fast_steps(
     x0: np.ndarray,
     lw0: np.ndarray,
     controls: np.ndarray,
-    rollout: Rollout,
+    looks: Rollout,
     motion_model: Any,
     sensor_model: CameraSensor,
     dt: float,
@@ -149,12 +198,20 @@ def _fast_steps(
     n_samples: int,
     mixture: str,
     binned: bool,
+    frames_per_step: int,
+    column_entropy: Callable[..., np.ndarray] | None,
 ) -> Evaluation:
     motion = ComponentsMemo.wrap(motion_model)  # each step's components serve twice
+    column_entropy = column_entropy or _pl_columns
     c, t = controls.shape
+    kl = frames_per_step
     s_n = n_samples
-    uniforms = rng.random((t, s_n, N_UNIFORMS))
-    normals = rng.standard_normal((t, s_n, sensor_model.obs_dim))  # angles per observation
+    # per step, sample and look; one target per (step, sample): the particle pick is shared by
+    # the K looks (the joint predictive of K observations of one target)
+    uniforms = rng.random((t, s_n, kl, N_UNIFORMS))
+    uniforms[:, :, 1:, 0] = uniforms[:, :, :1, 0]
+    normals = rng.standard_normal((t, s_n, kl, sensor_model.obs_dim))  # angles per observation
+    batched_looks = kl > 1 and LookBatch.supported(sensor_model)
     radius = motion.radius(dt)
     ent = np.zeros((c, s_n, t))
     det = np.zeros((c, s_n), bool)
@@ -165,7 +222,7 @@ def _fast_steps(
     x_prev = x0
     for k in range(t):
         x = motion.sample(x_prev, dt, rng)  # shared prediction (common random numbers)
-        tri = triangulate(x, radius)
+        tri = triangulate(x, radius) if column_entropy is _pl_columns else None
         _, rep, gid = np.unique(
             controls[:, : k + 1], axis=0, return_index=True, return_inverse=True
         )
@@ -174,23 +231,20 @@ def _fast_steps(
         used, inv = np.unique(parents, return_inverse=True)
         inv = inv.reshape(parents.shape)
         log_mix = log_mixture(x, x_prev, cols[:, used], dt, motion, mixture, binned)  # (N, U)
+        batch = LookBatch(sensor_model, looks, rep, k, kl, x) if batched_looks else None
         new_cols, new_logf = [], []
         n_new = 0
         new_uid = np.empty(parents.shape, int)
         for g, ci in enumerate(rep):
-            pose = Pose(
-                np.array([rollout.north[ci, k], rollout.east[ci, k], -rollout.altitude_m]),
-                rollout.roll[ci, k],
-                0.0,
-                rollout.yaw[ci, k],
-            )
-            sensor = sensor_model.at(pose)
-            pred = sensor.predict(x)
             plw = cols[:, parents[g]]  # (N, S) log-weights of the parents
             w = np.exp(plw.T)
-            z = sensor.sample_many(pred, w / w.sum(axis=1, keepdims=True), uniforms[k], normals[k])
-            ll = sensor.log_likelihood_many(pred, z)  # (S, N)
-            empty = np.isnan(z[:, 0])
+            w /= w.sum(axis=1, keepdims=True)
+            if batch is not None:
+                ll, empty, _ = batch.log_likelihood(g, w, uniforms[k], normals[k])
+            else:
+                ll, empty, _ = looks_log_likelihood(
+                    sensor_model, looks, ci, k, kl, x, w, uniforms[k], normals[k]
+                )
             det_g = ~empty
             fresh, keys = [], {}  # same pose: same parent + nothing seen = same column
             for s_i in range(s_n):
@@ -206,9 +260,9 @@ def _fast_steps(
                 new_logf.append(ll[fresh].T + log_mix[:, inv[g, fresh]])
             members = gid == g
             det[members] |= det_g[None, :]
-        h = entropy_columns(tri, np.hstack(new_logf))
-        ent[:, :, k] = h[new_uid[gid]]
         cols = np.hstack(new_cols)
+        h = column_entropy(StepColumns(x, x_prev, tri, cols), np.hstack(new_logf))
+        ent[:, :, k] = h[new_uid[gid]]
         cols = cols - _col_max(cols)[None, :]  # scale: every use of a column is invariant
         uid = new_uid
         parent_gid = gid

@@ -20,7 +20,8 @@ from typing import Any
 
 from companion.experiments.sim import ControllerSpec, ExperimentSpec, paper_specs
 from companion.experiments.stats import METRICS
-from companion.planning.rhc import MODES, TIE_BREAKS, RhcConfig
+from companion.planning.options import MODES, TIE_BREAKS
+from companion.planning.rhc import RhcConfig
 from infotrack.bundled import CAMPAIGNS_DIR, resolve_bundled
 from infotrack.config import (
     ConfigError,

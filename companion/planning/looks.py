@@ -1,0 +1,241 @@
+"""The planner's camera: K looks per horizon step, each at its own pose along the candidate's path.
+
+The live camera gives ``rate_hz x dt`` frames per control step, each with its own footprint, so a
+horizon step of the planner holds ``frames_per_step`` looks (``planning.rhc``): the poses of a
+rollout flown in ``dt / K`` sub-steps (``platform.rollout``), the last at the step's end. A
+sampled observation sequence draws one target per step (the particle pick, shared by the K
+looks: the joint predictive ``sum_i w_i prod_j p(z_j | x_i)``) and one eq. (18) draw per look
+(miss, bearing noise, clutter); the update is the sum of the K looks' log-likelihoods, i.e. K
+sequential one-look filter updates of the particles where the target is at the step's end.
+
+``looks_log_likelihood`` is the reference: each look is the sensor's own ``predict``,
+``sample_many`` and ``log_likelihood_many``. ``LookBatch`` computes the same for many looks at
+once: the footprint test and bearings of every particle from every look's camera as array
+operations, and, for the two-angle sensor without clutter, the summed Gaussian terms as matrix
+products (``|z - b|^2 = |z|^2 - 2 z.b + |b|^2`` over the looks that saw something), or, with
+clutter (``false_alarm_prob > 0``: a detection inside the footprint is the target's or clutter,
+``logaddexp``), one pass over the detecting looks (compiled with numba when installed). Other
+sensor settings (the azimuth sensor, lens distortion, ``p_miss = 0``) fall back to the reference.
+Pure array code.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from camera.geometry import Pose
+
+try:  # the compiled clutter terms (the ``fast`` extra); the numpy loop below is the reference
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+from companion.planning.platform import Rollout
+from companion.tracking.camera_sensor import CameraSensor
+
+
+def look_pose(looks: Rollout, ci: int, m: int) -> Pose:
+    """Camera pose of candidate ``ci``'s look ``m`` (level pitch, the step's bank)."""
+    return Pose(
+        np.array([looks.north[ci, m], looks.east[ci, m], -looks.altitude_m]),
+        looks.roll[ci, m],
+        0.0,
+        looks.yaw[ci, m],
+    )
+
+
+def looks_log_likelihood(
+    sensor_model: CameraSensor,
+    looks: Rollout,
+    ci: int,
+    k: int,
+    kl: int,
+    x: np.ndarray,
+    w: np.ndarray,
+    uniforms: np.ndarray,
+    normals: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Candidate ``ci``'s step ``k`` seen by its ``kl`` looks (poses ``k kl .. k kl + kl - 1`` of
+    ``looks``) for S samples: each sample's K observations (K, S, obs_dim) drawn from the particles
+    ``x`` with weights ``w`` (S, N) (rows normalised) by ``uniforms`` (S, K, 5) and ``normals``
+    (S, K, obs_dim), the summed log-likelihood (S, N) of those K observations (the update of K
+    sequential looks), and which samples saw nothing in any look. The reference."""
+    ll = None
+    empty = None
+    zs = []
+    for j in range(kl):
+        sensor = sensor_model.at(look_pose(looks, ci, k * kl + j))
+        pred = sensor.predict(x)
+        z = sensor.sample_many(pred, w, uniforms[:, j], normals[:, j])
+        ll_j = sensor.log_likelihood_many(pred, z)
+        e_j = np.isnan(z[:, 0])
+        ll = ll_j if ll is None else ll + ll_j
+        empty = e_j if empty is None else empty & e_j
+        zs.append(z)
+    return ll, empty, np.stack(zs)
+
+
+class LookBatch:
+    """The looks of every candidate at one horizon step, predicted at once: ``inside`` (C, K, N),
+    ``bearing`` (C, K, N, 2) and ``p_miss`` (C, K, N) of the particles ``x`` from each look's
+    camera. ``supported(sensor)`` says when the batch applies (else use the reference)."""
+
+    @staticmethod
+    def supported(sensor: CameraSensor) -> bool:
+        cam = sensor.camera
+        return (
+            sensor.measurement == "bearing2"
+            and sensor.p_miss > 0.0
+            and cam.dist.size == 0
+            and cam.K[0, 1] == 0.0
+        )
+
+    def __init__(
+        self, sensor: CameraSensor, looks: Rollout, rows: np.ndarray, k: int, kl: int, x: np.ndarray
+    ) -> None:
+        self.sensor = sensor
+        cam = sensor.camera
+        m = k * kl + np.arange(kl)
+        north = looks.north[np.ix_(rows, m)].ravel()
+        east = looks.east[np.ix_(rows, m)].ravel()
+        yaw = looks.yaw[np.ix_(rows, m)].ravel()
+        roll = looks.roll[np.ix_(rows, m)].ravel()
+        alt = float(looks.altitude_m)
+        if cam.stabilise != "none":
+            roll = np.zeros_like(roll)
+        # world -> camera: R = R_cam_body @ (Rz(yaw) Rx(roll)).T for level-pitch poses
+        cy, sy, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(roll), np.sin(roll)
+        zero = np.zeros_like(yaw)
+        body_to_ned = np.stack(
+            [
+                np.stack([cy, -sy * cr, sy * sr], axis=-1),
+                np.stack([sy, cy * cr, -cy * sr], axis=-1),
+                np.stack([zero, sr, cr], axis=-1),
+            ],
+            axis=-2,
+        )  # (P, 3, 3)
+        rot = np.einsum("ij,pkj->pik", cam.R_cam_body, body_to_ned)
+        centre = np.stack([north, east, np.full_like(north, -alt)], axis=-1)
+        t = -np.einsum("pij,pj->pi", rot, centre)
+        n, e = x[:, 0], x[:, 1]
+        xc, yc, zc = (
+            rot[:, i, 0, None] * n[None, :] + rot[:, i, 1, None] * e[None, :] + t[:, i, None]
+            for i in range(3)
+        )
+        fx, fy, cx0, cy0 = cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2]
+        u, v = fx * xc, fy * yc
+        dn = n[None, :] - north[:, None]
+        de = e[None, :] - east[:, None]
+        d2 = dn * dn + de * de
+        inside = (
+            (zc > 1e-9)
+            & (u >= -(cx0 + 0.5) * zc)
+            & (u <= (cam.width - 0.5 - cx0) * zc)
+            & (v >= -(cy0 + 0.5) * zc)
+            & (v <= (cam.height - 0.5 - cy0) * zc)
+            & (d2 <= cam.footprint_max_range_m**2)
+        )
+        if alt <= 0.0:
+            inside[:] = False
+        shape = (len(rows), kl, len(x))
+        self.inside = inside.reshape(shape)
+        self.bearing = np.stack([np.arctan2(xc, zc), np.arctan2(yc, zc)], axis=-1).reshape(
+            (*shape, 2)
+        )
+        if sensor.detection_range_m is None:
+            pm = np.full(shape, sensor.p_miss)
+        else:
+            r_full, r_zero = sensor.detection_range_m
+            ramp = np.clip((r_zero - np.sqrt(d2 + alt * alt)) / (r_zero - r_full), 0.0, 1.0)
+            pm = (1.0 - (1.0 - sensor.p_miss) * ramp).reshape(shape)
+        self.p_miss = pm
+
+    def log_likelihood(
+        self, g: int, w: np.ndarray, uniforms: np.ndarray, normals: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``looks_log_likelihood`` for row ``g`` of the batch: (ll (S, N), empty (S,), zs (K, S,
+        2)) from the same random numbers, the Gaussian sums as matrix products."""
+        inside, bearing, pm = self.inside[g], self.bearing[g], self.p_miss[g]  # (K, N) ...
+        sigma = self.sensor.sigma
+        s_n, n = w.shape
+        cdf = np.cumsum(w, axis=1)  # the target pick of ``sample_many``, shared by the looks
+        target = uniforms[:, 0, 0] * cdf[:, -1]
+        idx = np.minimum((cdf < target[:, None]).sum(axis=1), n - 1)  # (S,)
+        det = inside[:, idx].T & (uniforms[:, :, 1] >= pm[:, idx].T)  # (S, K)
+        z = bearing[:, idx, :].transpose(1, 0, 2) + sigma * normals  # (S, K, 2)
+        z = np.where(det[:, :, None], z, np.nan)
+        pfa = self.sensor.false_alarm_prob
+        clutter = ~det & (uniforms[:, :, 2] < pfa)
+        if np.any(clutter):
+            lo, hi = self.sensor.bearing_lo, self.sensor.bearing_hi
+            z[clutter] = lo + uniforms[:, :, 3:5][clutter] * (hi - lo)
+        seen = det | clutter
+        seen_f = seen.astype(float)
+        log_no_fa = math.log1p(-pfa)
+        log_empty = np.where(inside, np.log(pm), 0.0) + log_no_fa  # (K, N)
+        ll = (1.0 - seen_f) @ log_empty
+        log_norm = math.log(2.0 * math.pi * sigma**2)  # two angles: 0.5 dim log(2 pi s^2)
+        log_hit = np.log1p(-pm)
+        if pfa == 0.0:
+            ll += seen_f @ np.where(inside, log_hit, 0.0)
+            zd = np.where(seen[:, :, None], z, 0.0)
+            cross = zd.reshape(s_n, -1) @ bearing.transpose(0, 2, 1).reshape(-1, n)
+            r2 = np.sum(zd * zd, axis=(1, 2))[:, None] - 2.0 * cross
+            r2 += seen_f @ np.sum(bearing * bearing, axis=2)
+            ll += -0.5 * r2 / sigma**2 - seen_f.sum(axis=1)[:, None] * log_norm
+            ll[seen_f @ (~inside).astype(float) > 0.0] = -np.inf
+        else:
+            log_fa = math.log(pfa) + self.sensor.clutter_log_density
+            s_i, k_i = np.nonzero(seen)
+            args = (s_i, k_i, z, inside, bearing, log_hit, np.log(pm) + log_fa)
+            (_clutter_terms if numba is not None else clutter_terms_numpy)(
+                *args, sigma, log_norm, log_fa, ll
+            )
+        return ll, ~seen.any(axis=1), z.transpose(1, 0, 2)
+
+
+def clutter_terms_numpy(
+    s_i: np.ndarray,
+    k_i: np.ndarray,
+    z: np.ndarray,
+    inside: np.ndarray,
+    bearing: np.ndarray,
+    log_hit: np.ndarray,
+    log_miss_fa: np.ndarray,
+    sigma: float,
+    log_norm: float,
+    log_fa: float,
+    out: np.ndarray,
+) -> None:
+    """Adds to ``out[s]`` (S, N) the log-likelihood of each detecting look ``(s_i, k_i)``'s
+    observation with clutter: inside the footprint ``logaddexp(log_hit + Gaussian, log P_miss +
+    log_fa)`` (the target's or clutter), outside ``log_fa``. The reference of the compiled loop."""
+    for s, k in zip(s_i, k_i, strict=True):
+        d = z[s, k][None, :] - bearing[k]
+        log_det = log_hit[k] - 0.5 * np.sum(d * d, axis=1) / sigma**2 - log_norm
+        out[s] += np.where(inside[k], np.logaddexp(log_det, log_miss_fa[k]), log_fa)
+
+
+if numba is not None:
+
+    @numba.njit(cache=True, fastmath=False)
+    def _clutter_terms(
+        s_i, k_i, z, inside, bearing, log_hit, log_miss_fa, sigma, log_norm, log_fa, out
+    ):
+        inv = 0.5 / (sigma * sigma)
+        n = out.shape[1]
+        for m in range(len(s_i)):
+            s, k = s_i[m], k_i[m]
+            z0, z1 = z[s, k, 0], z[s, k, 1]
+            for i in range(n):
+                if inside[k, i]:
+                    d0 = z0 - bearing[k, i, 0]
+                    d1 = z1 - bearing[k, i, 1]
+                    a = log_hit[k, i] - inv * (d0 * d0 + d1 * d1) - log_norm
+                    b = log_miss_fa[k, i]
+                    hi = a if a > b else b
+                    lo = b if a > b else a
+                    out[s, i] += hi + math.log1p(math.exp(lo - hi))
+                else:
+                    out[s, i] += log_fa

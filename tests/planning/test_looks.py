@@ -1,0 +1,191 @@
+"""K looks per horizon step: the planner's sensor is the camera that will fly (issue 17)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from camera.geometry import CameraModel, Pose
+from companion.planning.looks import LookBatch, looks_log_likelihood
+from companion.planning.platform import CoordinatedTurn, PlatformState
+from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
+from companion.planning.scoring import cost_statistics
+from companion.tracking.camera_sensor import N_UNIFORMS, CameraSensor
+from companion.tracking.filter import ParticleFilter
+from companion.tracking.motion import RandomWalk
+from companion.tracking.particles import ParticleSet, normalize_log_weights
+
+CAM = CameraModel(640, 480, hfov_rad=math.radians(24.0))
+SENSOR = CameraSensor(CAM)
+MOTION = RandomWalk(var_per_s=5.0)
+STATE = PlatformState(0.0, 0.0, 0.0, 20.0, 150.0)
+PLATFORM = CoordinatedTurn(0.2)
+
+
+def _pose(looks, ci, m):
+    return Pose(
+        np.array([looks.north[ci, m], looks.east[ci, m], -looks.altitude_m]),
+        looks.roll[ci, m],
+        0.0,
+        looks.yaw[ci, m],
+    )
+
+
+@pytest.mark.parametrize("k_looks", [1, 4])
+def test_k_looks_equal_k_sequential_filter_updates(k_looks):
+    """The summed log-likelihood of a step's K looks is the update of K sequential one-look filter
+    updates with the same observations; the looks see one target (a shared particle pick)."""
+    rng = np.random.default_rng(3)
+    x = rng.normal([30.0, 0.0], [12.0, 12.0], (300, 2))
+    lw = normalize_log_weights(rng.normal(0.0, 0.5, 300))
+    controls = np.array([[0.1, 0.1]])
+    dt = 1.0
+    looks = PLATFORM.rollout(STATE, np.repeat(controls, k_looks, axis=1), dt / k_looks)
+    s_n = 12
+    uniforms = rng.random((s_n, k_looks, N_UNIFORMS))
+    uniforms[:, 1:, 0] = uniforms[:, :1, 0]
+    normals = rng.standard_normal((s_n, k_looks, SENSOR.obs_dim))
+    w = np.tile(np.exp(lw), (s_n, 1))
+    ll, empty, zs = looks_log_likelihood(SENSOR, looks, 0, 1, k_looks, x, w, uniforms, normals)
+    assert zs.shape == (k_looks, s_n, SENSOR.obs_dim)
+    seen = ~np.isnan(zs[:, :, 0])
+    assert seen.any() and not seen.all()  # some looks see the target, some do not
+    np.testing.assert_array_equal(empty, ~seen.any(axis=0))
+    for s in range(s_n):
+        pf = ParticleFilter(MOTION, ParticleSet(x, lw), np.random.default_rng(0))
+        for j in range(k_looks):
+            z = zs[j, s]
+            sensor = SENSOR.at(_pose(looks, 0, 1 * k_looks + j))
+            pf.update(sensor, None if np.isnan(z[0]) else z)
+        np.testing.assert_allclose(
+            np.exp(pf.particles.log_weights),
+            np.exp(normalize_log_weights(lw + ll[s])),
+            rtol=1e-9,
+            atol=1e-15,
+        )
+    # one target per sample: with no bearing noise every detecting look reads the same particle
+    zero = looks_log_likelihood(SENSOR, looks, 0, 1, k_looks, x, w, uniforms, 0.0 * normals)[2]
+    for s in range(s_n):
+        hits = [j for j in range(k_looks) if not np.isnan(zero[j, s, 0])]
+        picked = set()
+        for j in hits:
+            pred = SENSOR.at(_pose(looks, 0, k_looks + j)).predict(x)
+            d = np.linalg.norm(pred.bearing - zero[j, s][None, :], axis=1)
+            picked.add(int(np.argmin(d)))
+        assert len(picked) <= 1
+
+
+def test_looks_are_poses_along_the_step_ending_at_its_end():
+    """K looks of a step are at the sub-step poses, the last at the one-look pose."""
+    controls = np.array([[0.2, 0.2, -0.1]])
+    one = PLATFORM.rollout(STATE, controls, 1.0)
+    five = PLATFORM.rollout(STATE, np.repeat(controls, 5, axis=1), 0.2)
+    np.testing.assert_allclose(five.north[:, 4::5], one.north, atol=1e-9)
+    np.testing.assert_allclose(five.east[:, 4::5], one.east, atol=1e-9)
+    assert not np.allclose(five.north[:, 0::5], one.north)
+
+
+def test_fast_agrees_with_faithful_with_k_looks():
+    """Same expected cost with 3 looks per step: fast-mode replicas against Algorithm 1."""
+    pts = np.random.default_rng(2).normal([45.0, 0.0], [8.0, 8.0], (150, 2))
+    controls = np.array([[0.2] * 3, [0.0] * 3, [-0.2] * 3])
+    cfg = {"horizon_steps": 3, "n_c": 3, "n_u": 3, "frames_per_step": 3}
+    faithful = RecedingHorizonPlanner(PLATFORM, MOTION, SENSOR, RhcConfig(mode="faithful", **cfg))
+    ev = faithful.evaluate(STATE, pts, np.zeros(150), controls, np.random.default_rng(3), 40)
+    m_ref, b_ref = cost_statistics(ev.costs)
+    fast = RecedingHorizonPlanner(PLATFORM, MOTION, SENSOR, RhcConfig(**cfg))
+    reps = np.array(
+        [
+            fast.evaluate(
+                STATE, pts, np.zeros(150), controls, np.random.default_rng(20 + r), 20
+            ).costs.mean(axis=1)
+            for r in range(12)
+        ]
+    )
+    b_fast = 3.0 * reps.std(axis=0) / math.sqrt(len(reps) - 1)
+    assert np.all(np.abs(reps.mean(axis=0) - m_ref) <= b_fast + b_ref)
+    assert np.argmin(m_ref) == np.argmin(reps.mean(axis=0)) == 1
+
+
+def test_more_looks_predict_less_entropy_when_the_target_is_in_view():
+    """Three looks at a target in view tell more than one: lower expected cost, same candidates."""
+    pts = np.random.default_rng(5).normal([40.0, 0.0], [6.0, 6.0], (300, 2))
+    costs = {}
+    for k in (1, 3):
+        planner = RecedingHorizonPlanner(
+            PLATFORM, MOTION, SENSOR, RhcConfig(n_u=3, n_c=3, horizon_steps=3, frames_per_step=k)
+        )
+        costs[k] = planner.plan(STATE, pts, np.zeros(300), np.random.default_rng(1)).cost_mean
+    assert costs[3][1] < costs[1][1] - 0.3
+
+
+def test_frames_per_step_is_validated():
+    with pytest.raises(ValueError, match="frames_per_step"):
+        RhcConfig(frames_per_step=0)
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        {},
+        {"detection_range_m": (120.0, 260.0)},
+        {"attitude_sigma_rad": 0.02},
+        {"false_alarm_prob": 0.2},
+        {"false_alarm_prob": 0.05, "detection_range_m": (120.0, 260.0)},
+    ],
+)
+@pytest.mark.parametrize("stabilise", ["none", "level"])
+def test_batched_looks_equal_the_reference(kwargs, stabilise):
+    """The batched looks (array geometry, Gaussian sums as matrix products) give the reference's
+    observations, empties and log-likelihoods for every candidate of a step."""
+    cam = CameraModel(640, 480, hfov_rad=math.radians(30.0), stabilise=stabilise)
+    sensor = CameraSensor(cam, **kwargs)
+    assert LookBatch.supported(sensor)
+    rng = np.random.default_rng(11)
+    x = rng.normal([35.0, 5.0], [15.0, 15.0], (400, 2))
+    w = rng.random((16, 400))
+    w /= w.sum(axis=1, keepdims=True)
+    controls = np.array([[0.2, 0.2], [0.0, 0.0], [-0.15, 0.1]])
+    kl = 5
+    looks = PLATFORM.rollout(STATE, np.repeat(controls, kl, axis=1), 1.0 / kl)
+    uniforms = rng.random((16, kl, N_UNIFORMS))
+    uniforms[:, 1:, 0] = uniforms[:, :1, 0]
+    normals = rng.standard_normal((16, kl, 2))
+    batch = LookBatch(sensor, looks, np.arange(3), 1, kl, x)
+    seen = 0
+    for ci in range(3):
+        ref = looks_log_likelihood(sensor, looks, ci, 1, kl, x, w, uniforms, normals)
+        got = batch.log_likelihood(ci, w, uniforms, normals)
+        np.testing.assert_array_equal(got[1], ref[1])
+        np.testing.assert_allclose(got[2], ref[2], rtol=0, atol=1e-12, equal_nan=True)
+        finite = np.isfinite(ref[0])
+        np.testing.assert_array_equal(np.isfinite(got[0]), finite)
+        np.testing.assert_allclose(got[0][finite], ref[0][finite], rtol=1e-9, atol=1e-8)
+        seen += int((~ref[1]).sum())
+    assert seen > 0
+
+
+def test_unsupported_sensors_use_the_reference():
+    assert not LookBatch.supported(CameraSensor(CAM, measurement="azimuth"))
+    assert not LookBatch.supported(CameraSensor(CAM, p_miss=0.0))
+
+
+def test_compiled_clutter_terms_equal_the_numpy_reference():
+    pytest.importorskip("numba")
+    from companion.planning import looks
+
+    rng = np.random.default_rng(8)
+    k, n, s_n = 4, 300, 10
+    inside = rng.random((k, n)) < 0.6
+    bearing = rng.normal(0.0, 0.2, (k, n, 2))
+    z = rng.normal(0.0, 0.2, (s_n, k, 2))
+    seen = rng.random((s_n, k)) < 0.5
+    s_i, k_i = np.nonzero(seen)
+    log_hit = np.log1p(-rng.uniform(0.1, 0.9, (k, n)))
+    log_miss_fa = np.log(rng.uniform(0.1, 0.9, (k, n))) - 3.0
+    outs = [np.zeros((s_n, n)), np.zeros((s_n, n))]
+    args = (s_i, k_i, z, inside, bearing, log_hit, log_miss_fa, 0.04, -4.3, -3.2)
+    looks.clutter_terms_numpy(*args, outs[0])
+    looks._clutter_terms(*args, outs[1])
+    assert np.abs(outs[0]).max() > 1.0
+    np.testing.assert_allclose(outs[1], outs[0], rtol=1e-12, atol=1e-10)
