@@ -12,22 +12,120 @@ import pytest
 from companion.cli import main
 from companion.experiments import sim_runner
 from companion.experiments.sim import paper_specs
+from companion.experiments.sim_plots import plot_calibration_figure
 from companion.experiments.sim_runner import run_one
 from companion.experiments.stats import (
     APPROACH_METRICS,
     RunLog,
     approach_metrics,
+    calibration_series,
     first_pass_index,
     paired_difference,
+    plan_realised_costs,
+    pooled_calibration,
     realised_costs,
     run_metrics,
 )
+from companion.planning.platform import CoordinatedTurn
+from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
 
 
 def test_realised_cost_is_sum_of_next_t_entropies():
     h = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
     assert np.allclose(realised_costs(h, 2), [2 + 3, 3 + 4, 4 + 5][:3])
     assert len(realised_costs(h, 5)) == 0
+
+
+def test_plan_realised_cost_is_the_plans_own_window():
+    """The plan before step k predicts the entropies after steps k..k+T-1 (log entries k..k+T-1:
+    entry k is the filter after step k); Figure 9's realised cost is one step later."""
+    h = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    got = plan_realised_costs(h, 2)
+    assert np.allclose(got[:4], [1 + 2, 2 + 3, 3 + 4, 4 + 5]) and np.isnan(got[4])
+    assert np.allclose(realised_costs(h, 2), got[1:4])
+    assert plan_realised_costs(h, 5)[0] == 15.0 and np.isnan(plan_realised_costs(h, 5)[1:]).all()
+    assert np.isnan(plan_realised_costs(h, 6)).all()
+
+
+def test_calibration_series_of_a_hand_log():
+    """Plans with samples only (step 1 had none), realised over the plan's own T = 2 steps, made
+    at the end of the previous step."""
+    log = RunLog(
+        time_s=[1.0, 2.0, 3.0, 4.0],
+        entropy=[5.0, 4.0, 3.0, 2.0],
+        predicted_cost=[8.0, math.nan, 6.0, 3.0],
+        predicted_bound=[0.3, math.nan, 0.2, 0.1],
+        predicted_samples=[[7.0, 9.0], None, [5.0, 7.0], [2.0, 4.0]],
+        predicted_horizon_steps=2,
+    )
+    s = calibration_series(log)
+    assert s.time_s.tolist() == [0.0, 2.0, 3.0]
+    assert s.predicted.tolist() == [8.0, 6.0, 3.0] and s.bound.tolist() == [0.3, 0.2, 0.1]
+    assert s.realised[:2].tolist() == [9.0, 5.0] and np.isnan(s.realised[2])
+    cal = pooled_calibration([log, log])
+    assert cal["n_plans"] == 4 and cal["bias_nat"] == pytest.approx(((8 - 9) + (6 - 5)) / 2)
+    # realised 9 against samples (7, 9): one strictly below, rank 1; 5 against (5, 7): rank 0
+    assert cal["rank_histogram"] == [2, 2, 0]
+    # the 5-95 % bands are 7.1..8.9 and 5.1..6.9: 9 and 5 fall just outside
+    assert cal["coverage_90"] == pytest.approx(0.0)
+    assert calibration_series(RunLog(time_s=[1.0], entropy=[1.0])) is None
+    assert pooled_calibration([RunLog(time_s=[1.0], entropy=[1.0])]) is None
+
+
+def test_greedy_is_the_rhc_with_a_one_step_horizon(monkeypatch):
+    """sim4's greedy baseline: the sim4 planner's settings with T = 1 (5 candidates); each of its
+    plans in a run is the plan a T = 1 RHC built independently makes from the same state,
+    particles and generator state, and its first control is the one flown."""
+    spec = paper_specs(n_samples=4)["sim4"]
+    rhc, greedy = spec.controllers[0], spec.controllers[2]
+    assert (greedy.name, greedy.kind) == ("greedy", "rhc")
+    assert (greedy.rhc.horizon_steps, greedy.rhc.n_c) == (1, 1) and rhc.rhc.horizon_steps == 6
+    for f in ("n_u", "n_samples", "mode", "tie_break", "dt_s"):
+        assert getattr(greedy.rhc, f) == getattr(rhc.rhc, f)
+    calls = []
+
+    class Spy(RecedingHorizonPlanner):
+        def plan(self, state, positions, log_weights, rng):
+            before = rng.bit_generator.state
+            plan = super().plan(state, positions, log_weights, rng)
+            calls.append((self, state, positions.copy(), log_weights.copy(), before, plan))
+            return plan
+
+    monkeypatch.setattr(sim_runner, "RecedingHorizonPlanner", Spy)
+    log, _ = run_one(spec, greedy, 3, n_particles=80, duration_s=5.0)
+    assert len(calls) == len(log.u) == 5
+    cfg = RhcConfig(
+        n_u=5, n_c=1, horizon_steps=1, dt_s=1.0, n_samples=4, mode="fast", tie_break="intercept"
+    )
+    for (spy, state, x, lw, before, plan), u in zip(calls, log.u, strict=True):
+        assert plan.controls.shape == (5, 1)
+        ref = RecedingHorizonPlanner(CoordinatedTurn(sim_runner.U_MAX), spy.motion, spy.sensor, cfg)
+        rng = np.random.default_rng()
+        rng.bit_generator.state = before
+        want = ref.plan(state, x, lw, rng)
+        assert want.best == plan.best and want.u == plan.u == u
+        assert np.array_equal(want.cost_mean, plan.cost_mean)
+    # the log keeps the greedy's one-step predictions, calibrated over one step
+    assert log.predicted_horizon_steps == 1 and all(len(s) == 4 for s in log.predicted_samples)
+    assert calibration_series(log).calibration()["n_plans"] == 5
+
+
+def test_sim2_records_the_proportional_predictors_samples(tmp_path):
+    spec = paper_specs(n_samples=3)["sim2"]
+    log, _ = run_one(spec, spec.controllers[0], 1, n_particles=60, duration_s=8.0)
+    assert log.predicted_horizon_steps == 6
+    assert all(len(s) == 20 for s in log.predicted_samples)  # predictor.evaluate(..., 20)
+    assert np.allclose([np.mean(s) for s in log.predicted_samples], log.predicted_cost)
+    cal = pooled_calibration([log])
+    assert cal["n_plans"] == 8 - 6 + 1 and len(cal["rank_histogram"]) == 21
+    assert plot_calibration_figure({"proportional": [log]}, tmp_path / "c.png")
+    assert (tmp_path / "c.png").stat().st_size > 1000
+    # a controller without predictions draws nothing
+    sim4 = paper_specs(n_samples=3)["sim4"]
+    plog, _ = run_one(sim4, sim4.controllers[1], 1, n_particles=60, duration_s=3.0)
+    assert plog.predicted_horizon_steps is None and set(plog.predicted_samples) == {None}
+    assert not plot_calibration_figure({"proportional": [plog]}, tmp_path / "none.png")
+    assert not (tmp_path / "none.png").exists()
 
 
 def test_paired_difference_interval():
@@ -187,7 +285,7 @@ def test_cli_sim4_writes_json_plot_and_run_directory(tmp_path, capsys):
     )
     assert rc == 0
     res = json.loads(js.read_text())
-    assert set(res["controllers"]) == {"rhc", "proportional"}
+    assert list(res["controllers"]) == ["rhc", "proportional", "greedy"]
     for c in res["controllers"].values():
         assert len(c["per_seed"]) == 2
         for key in (
@@ -210,12 +308,38 @@ def test_cli_sim4_writes_json_plot_and_run_directory(tmp_path, capsys):
     ]
     assert p["mean_diff"] == pytest.approx(np.mean(diffs))
     assert p["ci95"][0] <= p["mean_diff"] <= p["ci95"][1]
+    # rhc against each baseline: the first pair is "paired" itself
+    assert list(res["paired_vs"]) == ["proportional", "greedy"]
+    assert res["paired_vs"]["proportional"] == p
+    g = res["paired_vs"]["greedy"]
+    assert (g["metric"], g["a"], g["b"]) == ("time_avg_cost", "rhc", "greedy")
+    rhc_mean = np.mean([r["time_avg_cost"] for r in res["controllers"]["rhc"]["per_seed"]])
+    greedy_costs = [r["time_avg_cost"] for r in res["controllers"]["greedy"]["per_seed"]]
+    assert g["mean_diff"] == pytest.approx(rhc_mean - np.mean(greedy_costs))
+    assert g["ratio_a_over_b"] == pytest.approx(rhc_mean / np.mean(greedy_costs))
+    # calibration: pooled over both seeds' plans whose 6-step (greedy: 1-step) window fits in
+    # the 8 steps; the proportional controller predicts nothing
+    assert res["controllers"]["proportional"]["calibration"] is None
+    for name, horizon in (("rhc", 6), ("greedy", 1)):
+        cal = res["controllers"][name]["calibration"]
+        assert cal["n_plans"] == 2 * (8 - horizon + 1)
+        assert cal["n_samples"] == 3 and sum(cal["rank_histogram"]) == cal["n_plans"]
+        assert 0.0 <= cal["coverage_90"] <= 1.0 and math.isfinite(cal["bias_nat"])
     assert png.stat().st_size > 1000 and (out / "sim4.png").exists()
+    assert (tmp_path / "f_calibration.png").stat().st_size > 1000
+    assert (out / "sim4_calibration.png").stat().st_size > 1000
     summary = json.loads((out / "summary.json").read_text())
     assert summary["seeds"] == [1, 2] and "versions" in summary
+    assert [c["name"] for c in summary["config"]["controllers"]] == list(res["controllers"])
     lines = (out / "steps.jsonl").read_text().splitlines()
-    assert len(lines) == 2 * 2 * 8
-    assert json.loads(capsys.readouterr().out)["paired"]["metric"] == "time_avg_cost"
+    assert len(lines) == 3 * 2 * 8
+    rec = json.loads(lines[0])
+    assert rec["controller"] == "rhc" and len(rec["predicted_samples"]) == 3
+    assert np.mean(rec["predicted_samples"]) == pytest.approx(rec["predicted_cost"])
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["paired"]["metric"] == "time_avg_cost"
+    assert printed["controllers"]["rhc"]["calibration"] == res["controllers"]["rhc"]["calibration"]
+    assert printed["paired_vs"] == res["paired_vs"]
 
 
 def test_cli_sim3_sensor_option_and_approach_json(tmp_path):
@@ -225,6 +349,10 @@ def test_cli_sim3_sensor_option_and_approach_json(tmp_path):
     assert main(argv) == 0
     res = json.loads(js.read_text())
     assert set(res["paired_approach"]) == set(APPROACH_METRICS)
+    assert res["paired_vs"] == {"short": res["paired"]}
+    # 4 steps of 0.5 s: long (T = 4) one realised plan per seed, short (T = 1) four
+    assert res["controllers"]["long"]["calibration"]["n_plans"] == 2
+    assert res["controllers"]["short"]["calibration"]["n_plans"] == 8
     for c in res["controllers"].values():
         assert all(k in c for k in APPROACH_METRICS)
         assert all(k in r for r in c["per_seed"] for k in APPROACH_METRICS)

@@ -33,7 +33,9 @@ class ControllerSpec:
 
 @dataclass(frozen=True)
 class ExperimentSpec:
-    """An experiment: bundled scenario, prior box, controllers, the horizon of the cost window."""
+    """An experiment: bundled scenario, prior box, controllers, the horizon of the cost window.
+    With ``paired_metric`` the first controller is compared seed by seed with each of the others
+    (``run_experiment``'s ``paired_vs``; ``paired`` is the first of those pairs)."""
 
     name: str
     scenario: str
@@ -62,6 +64,8 @@ def paper_specs(
     two-angle bearing."""
     common = {"n_u": 5, "n_samples": n_samples, "mode": mode, "tie_break": tie_break}
     sim4_rhc = RhcConfig(n_c=3, horizon_steps=6, dt_s=1.0, **common)
+    # the greedy baseline ("information surfing"): the same planner with a one-step horizon
+    greedy = RhcConfig(n_c=1, horizon_steps=1, dt_s=1.0, **common)
     long = RhcConfig(n_c=2, horizon_steps=4, dt_s=0.5, **common)
     short = RhcConfig(n_c=1, horizon_steps=1, dt_s=0.5, **common)
     return {
@@ -97,6 +101,7 @@ def paper_specs(
             (
                 ControllerSpec("rhc", "rhc", sim4_rhc),
                 ControllerSpec("proportional", "proportional"),
+                ControllerSpec("greedy", "rhc", greedy),
             ),
             6,
             "time_avg_cost",

@@ -11,14 +11,19 @@ from pathlib import Path
 from typing import Any
 
 from companion.experiments.sim import paper_specs
-from companion.experiments.sim_plots import plot_experiment
+from companion.experiments.sim_plots import (
+    calibration_path,
+    plot_calibration_figure,
+    plot_experiment,
+)
 from companion.experiments.sim_runner import run_experiment
 from infotrack.config import UserError
 from infotrack.runlog import output_path, write_output_json
 
 
 def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
-    """Run ``name`` with the CLI arguments and write --json / --plot / --out."""
+    """Run ``name`` with the CLI arguments and write --json / --plot / --out (the calibration
+    figure beside each figure: ``PLOT_calibration.png``, ``OUT/NAME_calibration.png``)."""
     from infotrack.runlog import versions
 
     if args.seeds < 1:
@@ -63,9 +68,11 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
         write_output_json(args.json, result, "--json")
     if args.plot is not None:
         plot_experiment(spec, result, logs, output_path(args.plot, "--plot"))
+        plot_calibration_figure(logs, calibration_path(args.plot))
     if args.out is not None:
         write_output_json(args.out / f"{name}.json", result, "--out")
         plot_experiment(spec, result, logs, args.out / f"{name}.png")
+        plot_calibration_figure(logs, calibration_path(args.out / f"{name}.png"))
         summary = {
             "experiment": name,
             "seeds": seeds,
@@ -160,7 +167,7 @@ def _register(name: str, help_text: str) -> Any:
 
 
 def _strip_per_seed(result: dict[str, Any]) -> dict[str, Any]:
-    out = {"controllers": {}, "paired": result["paired"]}
+    out = {"controllers": {}, "paired": result["paired"], "paired_vs": result.get("paired_vs")}
     for k, v in result["controllers"].items():
         out["controllers"][k] = {m: x for m, x in v.items() if m != "per_seed"}
     if "paired_approach" in result:

@@ -1,5 +1,6 @@
 """The figures of Simulations 2-4: Figure 6 (sim2), 7 (sim3), 8-9 (sim4), drawn from the step
-logs of a run of ``sim_runner.run_experiment`` (matplotlib only here, imported when drawing)."""
+logs of a run of ``sim_runner.run_experiment`` (matplotlib only here, imported when drawing), and
+the planner's calibration figure (``plot_calibration_figure``, ``calibration_path``)."""
 
 from __future__ import annotations
 
@@ -9,8 +10,35 @@ from typing import Any
 import numpy as np
 
 from companion.experiments.sim import ExperimentSpec
-from companion.experiments.stats import RunLog, first_pass_index, realised_costs
+from companion.experiments.stats import (
+    RunLog,
+    calibration_series,
+    first_pass_index,
+    realised_costs,
+)
+from companion.pipeline.calibration_plot import plot_calibration
+from companion.planning.calibration import CalibrationSeries
 from infotrack.plotting import pyplot
+
+
+def calibration_path(path: Path) -> Path:
+    """Where the calibration figure goes beside an experiment's figure: ``sim4.png`` ->
+    ``sim4_calibration.png``."""
+    return path.with_name(f"{path.stem}_calibration{path.suffix or '.png'}")
+
+
+def plot_calibration_figure(logs: dict[str, list[RunLog]], path: Path) -> bool:
+    """The calibration figure of every controller that predicts its cost (all seeds' plans
+    pooled; the time series of the first seed). False (nothing drawn) when none does."""
+    rows = []
+    for name, runs in logs.items():
+        parts = [s for s in map(calibration_series, runs) if s is not None]
+        if parts:
+            first = calibration_series(runs[0]) or parts[0]
+            label = f"{name}: first seed, realised against the prediction"
+            rows.append((name, CalibrationSeries.pooled(parts), first, label))
+    plot_calibration(path, rows)
+    return bool(rows)
 
 
 def _draw_snapshot(ax: Any, log: RunLog, snap: dict[str, Any]) -> None:
@@ -151,12 +179,15 @@ def plot_experiment(
         ax.set_ylabel("filtering entropy (nat)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
-        pr = result["paired"]
-        if pr:
-            ax.set_title(
-                f"{pr['metric']} {pr['a']} - {pr['b']}: {pr['mean_diff']:.2f} "
-                f"(95% {pr['ci95'][0]:.2f}..{pr['ci95'][1]:.2f})"
-            )
+        pairs = list((result.get("paired_vs") or {}).values()) or [result["paired"]]
+        title = [
+            f"{pr['metric']} {pr['a']} - {pr['b']}: {pr['mean_diff']:.2f} "
+            f"(95% {pr['ci95'][0]:.2f}..{pr['ci95'][1]:.2f})"
+            for pr in pairs
+            if pr
+        ]
+        if title:
+            ax.set_title("\n".join(title), fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

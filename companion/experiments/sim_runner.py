@@ -26,6 +26,7 @@ from companion.experiments.stats import (
     RunLog,
     approach_metrics,
     paired_difference,
+    pooled_calibration,
     run_metrics,
 )
 from companion.planning.platform import CoordinatedTurn, PlatformState, bank_angle
@@ -191,6 +192,10 @@ def run_one(
             platform, motion, sensor, RhcConfig(n_u=1, n_c=1, horizon_steps=spec.cost_horizon_steps)
         )
     log = RunLog()
+    if planner is not None and math.isclose(controller.rhc.dt_s, dt):
+        log.predicted_horizon_steps = controller.rhc.horizon_steps
+    elif predictor is not None and math.isclose(predictor.config.dt_s, dt):
+        log.predicted_horizon_steps = predictor.config.horizon_steps
     done = False
     k = 0
     while not done:
@@ -205,6 +210,7 @@ def run_one(
         log.state_before.append([state.north_m, state.east_m, state.yaw])
         ps = pf.particles
         pred_cost, pred_bound = math.nan, math.nan
+        pred_samples = None
         plan = None
         if planner is not None:
             plan = planner.plan(state, ps.positions, ps.log_weights, plan_rng)
@@ -213,6 +219,7 @@ def run_one(
                 float(plan.cost_mean[plan.best]),
                 float(plan.cost_bound[plan.best]),
             )
+            pred_samples = plan.costs[plan.best].tolist()
         elif controller.kind == "straight":  # wings level: the reference passes of sim3-passes
             u = 0.0
         else:
@@ -224,6 +231,7 @@ def run_one(
                 )
                 pred_cost = float(ev.costs.mean())
                 pred_bound = float(3.0 * ev.costs.std() / math.sqrt(ev.costs.shape[1] - 1))
+                pred_samples = ev.costs[0].tolist()
         if k in snapshot_steps:
             snap: dict[str, Any] = {
                 "step": k,
@@ -270,6 +278,7 @@ def run_one(
         log.u.append(float(u))
         log.predicted_cost.append(pred_cost)
         log.predicted_bound.append(pred_bound)
+        log.predicted_samples.append(pred_samples)
         k += 1
     metrics = run_metrics(log, spec.cost_horizon_steps, dt)
     if spec.approach_metrics:
@@ -298,6 +307,16 @@ def _proportional_sequence(
 def _mean_or_none(values: list[float | None]) -> float | None:
     v = [x for x in values if x is not None]
     return float(np.mean(v)) if v else None
+
+
+def _paired(controllers: dict[str, Any], metric: str, a: str, b: str) -> dict[str, Any]:
+    """a - b on ``metric`` over the seeds, with its 95 % interval and the ratio of the means."""
+    va = [r[metric] for r in controllers[a]["per_seed"]]
+    vb = [r[metric] for r in controllers[b]["per_seed"]]
+    paired = {"metric": metric, "a": a, "b": b, **paired_difference(va, vb)}
+    mb = float(np.mean(vb))
+    paired["ratio_a_over_b"] = float(np.mean(va)) / mb if mb else None
+    return paired
 
 
 def run_experiment(
@@ -337,17 +356,19 @@ def run_experiment(
             r["time_to_first_detection_s"] is None for r in per_seed
         )
         summary["per_seed"] = per_seed
+        # every plan of every seed pooled (None: the controller predicts nothing)
+        summary["calibration"] = pooled_calibration(runs)
         controllers[ctrl.name] = summary
         logs[ctrl.name] = runs
-    paired = None
-    if spec.paired_metric is not None and len(spec.controllers) == 2:
-        a, b = spec.controllers[0].name, spec.controllers[1].name
-        va = [r[spec.paired_metric] for r in controllers[a]["per_seed"]]
-        vb = [r[spec.paired_metric] for r in controllers[b]["per_seed"]]
-        paired = {"metric": spec.paired_metric, "a": a, "b": b, **paired_difference(va, vb)}
-        mb = float(np.mean(vb))
-        paired["ratio_a_over_b"] = float(np.mean(va)) / mb if mb else None
-    out: dict[str, Any] = {"controllers": controllers, "paired": paired}
+    # the first controller against each of the others, seed by seed; "paired" keeps the first
+    # pair (sim4: rhc - proportional, sim3: long - short)
+    paired_vs: dict[str, dict[str, Any]] = {}
+    if spec.paired_metric is not None:
+        a = spec.controllers[0].name
+        for other in spec.controllers[1:]:
+            paired_vs[other.name] = _paired(controllers, spec.paired_metric, a, other.name)
+    paired = next(iter(paired_vs.values()), None)
+    out: dict[str, Any] = {"controllers": controllers, "paired": paired, "paired_vs": paired_vs}
     if spec.approach_metrics and paired is not None:
         a, b = paired["a"], paired["b"]
         out["paired_approach"] = {

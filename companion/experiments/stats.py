@@ -8,6 +8,11 @@ filter mean from the truth; ``time_to_first_detection_s``; ``fraction_time_targe
 Simulation 3 also measures the approach (``approach_metrics``): whether the path curves away from
 the target before it closes in (Figure 7).
 
+Calibration of the planner's predictions (``calibration_series``, ``pooled_calibration``, with
+``planning.calibration``): each plan's predicted cost (the chosen candidate's mean) and sampled
+costs against the cost realised over that plan's own horizon (``plan_realised_costs``: the
+entropies logged at steps k..k+T-1, the filter after each of the T steps the plan predicted).
+
 Pure functions of the log (no simulator, no I/O): the runner, the figures, the pass study and
 ``companion campaign``'s aggregate table all use them.
 """
@@ -19,6 +24,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+from companion.planning.calibration import CalibrationSeries
 
 METRICS = (
     "time_avg_cost",
@@ -43,9 +50,13 @@ class RunLog:
     u: list[float] = field(default_factory=list)
     predicted_cost: list[float] = field(default_factory=list)
     predicted_bound: list[float] = field(default_factory=list)
+    # the chosen candidate's N_s sampled costs J^s behind predicted_cost (None: no prediction)
+    predicted_samples: list[list[float] | None] = field(default_factory=list)
     snapshots: list[dict[str, Any]] = field(default_factory=list)
     # (north, east, yaw) of the aircraft when step k's control was chosen (not in step_dict)
     state_before: list[list[float]] = field(default_factory=list)
+    # the horizon (in control steps) that predicted_cost sums over (None: no predictions)
+    predicted_horizon_steps: int | None = None
 
     def step_dict(self, k: int) -> dict[str, Any]:
         return {
@@ -59,6 +70,9 @@ class RunLog:
             "u": self.u[k],
             "predicted_cost": self.predicted_cost[k],
             "predicted_bound": self.predicted_bound[k],
+            "predicted_samples": (
+                self.predicted_samples[k] if k < len(self.predicted_samples) else None
+            ),
         }
 
 
@@ -72,6 +86,52 @@ def realised_costs(entropy: np.ndarray, horizon: int) -> np.ndarray:
     c = np.concatenate([[0.0], np.cumsum(h)])
     k = np.arange(n)
     return c[k + 1 + horizon] - c[k + 1]
+
+
+def plan_realised_costs(entropy: np.ndarray, horizon: int) -> np.ndarray:
+    """The realised cost of the plan made before step k (P,), one per logged step: the sum of the
+    entropies logged at steps k..k+T-1 (entry k is the filter after step k's move and frame, the
+    first step the plan predicts); NaN where the run ended inside the horizon.
+    ``realised_costs`` (the Figure 9 metric) sums the window one step later, k+1..k+T."""
+    h = np.asarray(entropy, float)
+    out = np.full(len(h), np.nan)
+    n = len(h) - horizon + 1
+    if horizon >= 1 and n > 0:
+        c = np.concatenate([[0.0], np.cumsum(h)])
+        k = np.arange(n)
+        out[:n] = c[k + horizon] - c[k]
+    return out
+
+
+def calibration_series(log: RunLog) -> CalibrationSeries | None:
+    """The run's plans with a prediction (and its samples) and their realised costs; None when
+    the run made no predictions."""
+    t = log.predicted_horizon_steps
+    if t is None or not log.predicted_samples:
+        return None
+    keep = [k for k, s in enumerate(log.predicted_samples) if s is not None]
+    if not keep:
+        return None
+    realised = plan_realised_costs(np.asarray(log.entropy, float), t)
+    idx = np.asarray(keep)
+    # the plan before step k is made at the time the previous step ended (the run starts at 0)
+    made_s = np.concatenate([[0.0], np.asarray(log.time_s, float)[:-1]])
+    return CalibrationSeries(
+        made_s[idx],
+        np.asarray(log.predicted_cost, float)[idx],
+        np.asarray(log.predicted_bound, float)[idx],
+        np.asarray([log.predicted_samples[k] for k in keep], float),
+        realised[idx],
+    )
+
+
+def pooled_calibration(logs: list[RunLog]) -> dict[str, Any] | None:
+    """``planning.calibration`` over every plan of every run (seeds pooled); None when no run
+    made predictions."""
+    parts = [s for s in map(calibration_series, logs) if s is not None]
+    if not parts:
+        return None
+    return CalibrationSeries.pooled(parts).calibration()
 
 
 def run_metrics(log: RunLog, horizon: int, dt: float) -> dict[str, float | None]:

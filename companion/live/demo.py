@@ -199,6 +199,8 @@ def summarise(
         "plan_ms_p50": comp["plan_ms_p50"],
         "plan_ms_p95": comp["plan_ms_p95"],
         "frame_to_update_ms_p95": comp["frame_to_update_ms_p95"],
+        # the planner's predicted costs against the realised ones (None: no predictions)
+        "calibration": comp.get("calibration"),
         "web_view": comp.get("web_view"),
         "score": score,
         "companion": {
@@ -218,6 +220,9 @@ def summarise(
         "files": {
             "track_plot": "companion/track.png",
             "cost_plot": "companion/costs.png",
+            "calibration_plot": (
+                "companion/calibration.png" if comp.get("calibration") is not None else None
+            ),
             "overlay_video": "companion/overlay.mp4",
             "steps": "companion/steps.jsonl",
             "sim_tlog": "sim/flight.tlog",
@@ -263,13 +268,16 @@ def main(argv: list[str] | None = None) -> int:
         "plan_ms_p50",
         "frame_to_update_ms_p95",
     )
-    for k in keys:
-        v = s[k]
+    cal = s.get("calibration") or {}
+    rows = [(k, s[k]) for k in keys]
+    rows += [(f"calibration_{k}", cal.get(k)) for k in ("bias_nat", "coverage_90", "n_plans")]
+    for k, v in rows:
         print(f"  {k:40s} {v:.3f}" if isinstance(v, float) else f"  {k:40s} {v}")
     out = Path(args.out)
     print(
         f"demo: summary {out / 'summary.json'}; plots {out / 'companion' / 'track.png'}, "
-        f"{out / 'companion' / 'costs.png'}; video {out / 'companion' / 'overlay.mp4'}; "
+        f"{out / 'companion' / 'costs.png'}, {out / 'companion' / 'calibration.png'}; "
+        f"video {out / 'companion' / 'overlay.mp4'}; "
         f"tlog {out / 'sim' / 'flight.tlog'}"
     )
     return 0

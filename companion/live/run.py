@@ -401,6 +401,8 @@ class LiveRun:
         return summary
 
     def summary(self, t_start, latest, wall_s: float, handed_back: bool) -> dict:
+        from companion.pipeline.calibration_plot import live_calibration
+
         span = (latest - t_start) if (latest is not None and t_start is not None) else 0.0
         src = self.source.counters if self.source else Counter()
         return {
@@ -463,6 +465,7 @@ class LiveRun:
             "planner_failures": self.planner.failures if self.planner else 0,
             "planner_restarts": self.planner.restarts if self.planner else 0,
             "web_view": self.view.summary() if self.view is not None else None,
+            "calibration": live_calibration(self.track, self.plans, self.cfg.planner),
         }
 
     def _setpoint_rate(self) -> float | None:
@@ -484,10 +487,12 @@ class LiveRun:
         self.link.close()
 
     def plots(self) -> None:
+        from companion.pipeline.calibration_plot import plot_live_calibration
         from companion.pipeline.plots import plot_live_run
 
         try:
             plot_live_run(self.out, self.cfg, self.track, self.plans, self.tracker.pf.particles)
+            plot_live_calibration(self.out, self.track, self.plans, self.cfg.planner)
         except ImportError:
             log.warning("matplotlib not installed: no plots (pip install infotrack[plot])")
 

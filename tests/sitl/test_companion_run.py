@@ -71,6 +71,9 @@ def test_companion_acquires_and_tracks(sitl, tmp_path):
     assert summary["setpoint_rate_hz"] >= 5.0
     assert summary["detections"] >= 5, summary
     assert summary["frames_processed"] >= 400
+    # the proportional controller predicts no cost: no calibration block, no figure
+    assert summary["calibration"] is None and not (out / "calibration.png").exists()
+    assert (out / "costs.png").exists()
 
     steps = [json.loads(x) for x in (out / "steps.jsonl").read_text().splitlines()]
     # the airspeed law: commands sent (DO_CHANGE_SPEED), none refused, and flown
