@@ -51,29 +51,32 @@ def looks_log_likelihood(
     ci: int,
     k: int,
     kl: int,
-    x: np.ndarray,
+    x_looks: np.ndarray,
     w: np.ndarray,
     uniforms: np.ndarray,
     normals: np.ndarray,
+    j0: int = 0,
+    j1: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Candidate ``ci``'s step ``k`` seen by its ``kl`` looks (poses ``k kl .. k kl + kl - 1`` of
-    ``looks``) for S samples: each sample's K observations (K, S, obs_dim) drawn from the particles
-    ``x`` with weights ``w`` (S, N) (rows normalised) by ``uniforms`` (S, K, 5) and ``normals``
-    (S, K, obs_dim), the summed log-likelihood (S, N) of those K observations (the update of K
-    sequential looks), and which samples saw nothing in any look. The reference."""
-    ll = None
-    empty = None
+    """Candidate ``ci``'s step ``k`` seen by its looks ``j0 .. j1 - 1`` of ``kl`` (poses ``k kl +
+    j`` of ``looks``; the particles at ``x_looks[j]`` (K, N, 2) at look ``j``) for S samples:
+    each sample's observations (J, S, obs_dim), drawn from the particles with weights ``w``
+    (S, N) (rows normalised) by ``uniforms`` (S, K, 5) and ``normals`` (S, K, obs_dim), one
+    target per sample (the pick ``uniforms[:, :, 0]``, equal across the looks), the summed
+    log-likelihood (S, N) of those observations (the updates of sequential looks), and which
+    samples saw nothing in any of them. The reference."""
+    j1 = kl if j1 is None else j1
+    ll = np.zeros(w.shape)
+    empty = np.ones(len(w), bool)
     zs = []
-    for j in range(kl):
+    for j in range(j0, j1):
         sensor = sensor_model.at(look_pose(looks, ci, k * kl + j))
-        pred = sensor.predict(x)
+        pred = sensor.predict(x_looks[j])
         z = sensor.sample_many(pred, w, uniforms[:, j], normals[:, j])
-        ll_j = sensor.log_likelihood_many(pred, z)
-        e_j = np.isnan(z[:, 0])
-        ll = ll_j if ll is None else ll + ll_j
-        empty = e_j if empty is None else empty & e_j
+        ll = ll + sensor.log_likelihood_many(pred, z)
+        empty &= np.isnan(z[:, 0])
         zs.append(z)
-    return ll, empty, np.stack(zs)
+    return ll, empty, np.stack(zs) if zs else np.zeros((0, len(w), sensor_model.obs_dim))
 
 
 class LookBatch:
@@ -92,7 +95,13 @@ class LookBatch:
         )
 
     def __init__(
-        self, sensor: CameraSensor, looks: Rollout, rows: np.ndarray, k: int, kl: int, x: np.ndarray
+        self,
+        sensor: CameraSensor,
+        looks: Rollout,
+        rows: np.ndarray,
+        k: int,
+        kl: int,
+        x_looks: np.ndarray,
     ) -> None:
         self.sensor = sensor
         cam = sensor.camera
@@ -118,15 +127,15 @@ class LookBatch:
         rot = np.einsum("ij,pkj->pik", cam.R_cam_body, body_to_ned)
         centre = np.stack([north, east, np.full_like(north, -alt)], axis=-1)
         t = -np.einsum("pij,pj->pi", rot, centre)
-        n, e = x[:, 0], x[:, 1]
+        n = np.tile(x_looks[:, :, 0], (len(rows), 1))  # (P, N): look j's particles
+        e = np.tile(x_looks[:, :, 1], (len(rows), 1))
         xc, yc, zc = (
-            rot[:, i, 0, None] * n[None, :] + rot[:, i, 1, None] * e[None, :] + t[:, i, None]
-            for i in range(3)
+            rot[:, i, 0, None] * n + rot[:, i, 1, None] * e + t[:, i, None] for i in range(3)
         )
         fx, fy, cx0, cy0 = cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2]
         u, v = fx * xc, fy * yc
-        dn = n[None, :] - north[:, None]
-        de = e[None, :] - east[:, None]
+        dn = n - north[:, None]
+        de = e - east[:, None]
         d2 = dn * dn + de * de
         inside = (
             (zc > 1e-9)
@@ -138,7 +147,7 @@ class LookBatch:
         )
         if alt <= 0.0:
             inside[:] = False
-        shape = (len(rows), kl, len(x))
+        shape = (len(rows), kl, x_looks.shape[1])
         self.inside = inside.reshape(shape)
         self.bearing = np.stack([np.arctan2(xc, zc), np.arctan2(yc, zc)], axis=-1).reshape(
             (*shape, 2)
@@ -152,11 +161,20 @@ class LookBatch:
         self.p_miss = pm
 
     def log_likelihood(
-        self, g: int, w: np.ndarray, uniforms: np.ndarray, normals: np.ndarray
+        self,
+        g: int,
+        w: np.ndarray,
+        uniforms: np.ndarray,
+        normals: np.ndarray,
+        j0: int = 0,
+        j1: int | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``looks_log_likelihood`` for row ``g`` of the batch: (ll (S, N), empty (S,), zs (K, S,
-        2)) from the same random numbers, the Gaussian sums as matrix products."""
-        inside, bearing, pm = self.inside[g], self.bearing[g], self.p_miss[g]  # (K, N) ...
+        """``looks_log_likelihood`` for row ``g`` of the batch and its looks ``j0 .. j1 - 1``:
+        (ll (S, N), empty (S,), zs (J, S, 2)) from the same random numbers, the Gaussian sums as
+        matrix products."""
+        looks = slice(j0, j1)
+        inside, bearing, pm = self.inside[g, looks], self.bearing[g, looks], self.p_miss[g, looks]
+        uniforms, normals = uniforms[:, looks], normals[:, looks]
         sigma = self.sensor.sigma
         s_n, n = w.shape
         cdf = np.cumsum(w, axis=1)  # the target pick of ``sample_many``, shared by the looks

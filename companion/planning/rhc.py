@@ -63,6 +63,7 @@ from companion.planning.candidates import candidate_controls
 from companion.planning.options import MIXTURES, MODES, PLANNER_ESTIMATORS, TIE_BREAKS
 from companion.planning.platform import CoordinatedTurn, PlatformState, Rollout
 from companion.planning.scoring import (
+    COLUMN_ESTIMATORS,
     Evaluation,
     cost_statistics,
     evaluate_faithful,
@@ -309,4 +310,5 @@ class RecedingHorizonPlanner:
             cfg.binned,
             cfg.blas_threads,
             kl,
+            COLUMN_ESTIMATORS[cfg.estimator],
         )

@@ -87,54 +87,53 @@ def evaluate_faithful(
 ) -> Evaluation:
     """Sampled costs of the candidates flown as ``looks`` (C, T K: the camera's poses, K =
     ``frames_per_step`` per step, the last at the step's end) from the particles ``x0`` (N, 2)
-    with normalised log-weights ``lw0``; ``estimator`` the step entropy (a
-    ``tracking.entropy`` estimator, handed the step's log-likelihood function). Each step: predict,
-    one target drawn from the predicted set, K observations of it (eq. 11, one per look),
-    the K updates, the entropy, resample."""
+    with normalised log-weights ``lw0``; ``estimator`` the step entropy (a ``tracking.entropy``
+    estimator, handed the last look's log-likelihood function). Each step: predict over each
+    look's ``dt / K`` (the filter's frame interval), one target drawn from the predicted set and
+    seen by the K looks where it is at each (eq. 11), the K updates, the entropy of eq. (13) at
+    the last look (the filter's own, from its previous frame), resample."""
     poses = poses_of(looks)
-    k_looks = frames_per_step
+    kl = frames_per_step
+    dt_look = dt / kl
     c = looks.north.shape[0]
-    t = looks.north.shape[1] // k_looks
+    t = looks.north.shape[1] // kl
     ent = np.zeros((c, n_samples, t))
     det = np.zeros((c, n_samples), bool)
     for ci in range(c):
         for s in range(n_samples):
             x, lw = x0, lw0  # line 1: the prior particle set
             for k in range(t):
-                x_new = motion.sample(x, dt, rng)  # line 4: predict
                 w = np.exp(lw)
-                steps = [sensor.at(poses[ci][k * k_looks + j]) for j in range(k_looks)]
-                zs = sample_looks(steps, x_new, w / w.sum(), rng)  # line 5: z ~ eq. (11)
-                det[ci, s] |= any(z is not None for z in zs)
-                ll = sum(at.log_likelihood(z, x_new) for at, z in zip(steps, zs, strict=True))
-
-                def loglik_fn(p, steps=steps, zs=zs):
-                    return sum(at.log_likelihood(z, p) for at, z in zip(steps, zs, strict=True))
-
+                target = None if kl == 1 else _pick(w, rng)
+                for j in range(kl):
+                    x_new = motion.sample(x, dt_look, rng)  # line 4: predict
+                    at = sensor.at(poses[ci][k * kl + j])
+                    if target is None:  # line 5: z ~ eq. (11)
+                        z = at.sample(x_new, w / w.sum(), rng)
+                    else:
+                        z = at.sample(x_new[target : target + 1], np.ones(1), rng)
+                    det[ci, s] |= z is not None
+                    ll = at.log_likelihood(z, x_new)  # line 6: update
+                    if j < kl - 1:
+                        x, lw = x_new, normalize_log_weights(lw + ll)
                 ent[ci, s, k] = estimator(  # line 7: eqs. (13)-(14)
-                    ParticleSet(x, lw), ParticleSet(x_new, lw), ll, motion, dt, loglik_fn
+                    ParticleSet(x, lw),
+                    ParticleSet(x_new, lw),
+                    ll,
+                    motion,
+                    dt_look,
+                    lambda p, at=at, z=z: at.log_likelihood(z, p),
                 )
-                lw_new = normalize_log_weights(lw + ll)  # line 6: update
+                lw_new = normalize_log_weights(lw + ll)
                 idx = systematic(np.exp(lw_new), rng)  # line 8: resample
                 x, lw = x_new[idx], np.full(len(idx), -math.log(len(idx)))
     return Evaluation(ent.sum(axis=2), ent, det)
 
 
-def sample_looks(
-    looks: list, positions: np.ndarray, weights: np.ndarray, rng: np.random.Generator
-) -> list[np.ndarray | None]:
-    """Observations of one target drawn from the set (``positions``, ``weights``) by each posed
-    sensor of ``looks``: the joint predictive ``sum_i w_i prod_k p(z_k | x_i)``. One look is
-    eq. (11) itself (``sample``, the same random draws)."""
-    if len(looks) == 1:
-        return [looks[0].sample(positions, weights, rng)]
-    i = int(
-        np.minimum(
-            np.searchsorted(np.cumsum(weights), rng.random() * np.sum(weights)), len(weights) - 1
-        )
-    )
-    one = positions[i : i + 1]
-    return [at.sample(one, np.ones(1), rng) for at in looks]
+def _pick(weights: np.ndarray, rng: np.random.Generator) -> int:
+    """One particle index drawn with ``weights`` (the target the step's looks observe)."""
+    cdf = np.cumsum(weights)
+    return int(min(np.searchsorted(cdf, rng.random() * cdf[-1]), len(cdf) - 1))
 
 
 # -- the same estimator, reorganised ----------------------------------------------------------
@@ -186,6 +185,23 @@ def _pl_columns(step: StepColumns, logf: np.ndarray) -> np.ndarray:
     return entropy_columns(step.triangulation, logf)
 
 
+def boers_columns(step: StepColumns, logf: np.ndarray) -> np.ndarray:
+    """``tracking.entropy.boers`` for every column: ``log C - sum_i w_i log f(x_i)`` with the
+    posterior weights ``w`` of ``step.log_post`` (the parents' scale cancels: ``C`` and ``f``
+    carry the same parent normaliser). NaN for a column without mass."""
+    lp = np.where(np.isnan(step.log_post), -np.inf, step.log_post)
+    m = np.max(lp, axis=0)
+    ok = np.isfinite(m)
+    e = np.exp(lp - np.where(ok, m, 0.0)[None, :])
+    z = np.sum(e, axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cross = np.sum(np.where(e > 0.0, e * np.where(e > 0.0, logf, 0.0), 0.0), axis=0) / z
+        return np.where(ok, m + np.log(z) - cross, np.nan)
+
+
+COLUMN_ESTIMATORS = {"piecewise-linear": _pl_columns, "boers": boers_columns}
+
+
 def _fast_steps(
     x0: np.ndarray,
     lw0: np.ndarray,
@@ -212,7 +228,8 @@ def _fast_steps(
     uniforms[:, :, 1:, 0] = uniforms[:, :, :1, 0]
     normals = rng.standard_normal((t, s_n, kl, sensor_model.obs_dim))  # angles per observation
     batched_looks = kl > 1 and LookBatch.supported(sensor_model)
-    radius = motion.radius(dt)
+    dt_look = dt / kl
+    radius = motion.radius(dt_look)
     ent = np.zeros((c, s_n, t))
     det = np.zeros((c, s_n), bool)
     # unique weight columns of the previous step; uid[g, s] maps (group, sample) -> column
@@ -221,34 +238,62 @@ def _fast_steps(
     parent_gid = np.zeros(c, int)
     x_prev = x0
     for k in range(t):
-        x = motion.sample(x_prev, dt, rng)  # shared prediction (common random numbers)
+        xs = [x_prev]  # shared prediction (common random numbers), one sub-step per look
+        for _ in range(kl):
+            xs.append(motion.sample(xs[-1], dt_look, rng))
+        x, x_stage, x_looks = xs[-1], xs[-2], np.stack(xs[1:])
         tri = triangulate(x, radius) if column_entropy is _pl_columns else None
         _, rep, gid = np.unique(
             controls[:, : k + 1], axis=0, return_index=True, return_inverse=True
         )
         gid = gid.reshape(-1)
         parents = uid[parent_gid[rep]]  # (G, S) parent column of each (group, sample)
-        used, inv = np.unique(parents, return_inverse=True)
-        inv = inv.reshape(parents.shape)
-        log_mix = log_mixture(x, x_prev, cols[:, used], dt, motion, mixture, binned)  # (N, U)
-        batch = LookBatch(sensor_model, looks, rep, k, kl, x) if batched_looks else None
-        new_cols, new_logf = [], []
-        n_new = 0
-        new_uid = np.empty(parents.shape, int)
+        batch = LookBatch(sensor_model, looks, rep, k, kl, x_looks) if batched_looks else None
+
+        def seen_by(g, ci, w, j0, j1, batch=batch, x_looks=x_looks, k=k):
+            if batch is not None:
+                return batch.log_likelihood(g, w, uniforms[k], normals[k], j0, j1)[:2]
+            args = (sensor_model, looks, ci, k, kl, x_looks, w, uniforms[k], normals[k], j0, j1)
+            return looks_log_likelihood(*args)[:2]
+
+        # the first K - 1 looks: the "stage" columns, the filter before the step's last look
+        last, stage_parts = [], []
+        stage_uid = np.empty(parents.shape, int)
+        if kl == 1:  # the stage is the parent itself (pose-free: shared by every group)
+            used, inv = np.unique(parents, return_inverse=True)
+            stage = cols[:, used]
+            stage_uid[:] = inv.reshape(parents.shape)
+        n_stage = 0
         for g, ci in enumerate(rep):
             plw = cols[:, parents[g]]  # (N, S) log-weights of the parents
             w = np.exp(plw.T)
             w /= w.sum(axis=1, keepdims=True)
-            if batch is not None:
-                ll, empty, _ = batch.log_likelihood(g, w, uniforms[k], normals[k])
-            else:
-                ll, empty, _ = looks_log_likelihood(
-                    sensor_model, looks, ci, k, kl, x, w, uniforms[k], normals[k]
-                )
-            det_g = ~empty
-            fresh, keys = [], {}  # same pose: same parent + nothing seen = same column
+            empty_a = np.ones(s_n, bool)
+            if kl > 1:
+                ll_a, empty_a = seen_by(g, ci, w, 0, kl - 1)
+                fresh, keys = [], {}  # same pose: same parent + nothing seen = same column
+                for s_i in range(s_n):
+                    key = (int(parents[g, s_i]), -1 if empty_a[s_i] else s_i)
+                    j = keys.get(key)
+                    if j is None:
+                        j = keys[key] = n_stage
+                        n_stage += 1
+                        fresh.append(s_i)
+                    stage_uid[g, s_i] = j
+                stage_parts.append(plw[:, fresh] + ll_a[fresh].T)
+            last.append((*seen_by(g, ci, w, kl - 1, kl), empty_a))
+        if kl > 1:
+            stage = np.hstack(stage_parts)
+        log_mix = log_mixture(x, x_stage, stage, dt_look, motion, mixture, binned)  # (N, U)
+        # the last look: the step's filtering columns and the entropy of eq. (13) at its end
+        new_cols, new_logf = [], []
+        n_new = 0
+        new_uid = np.empty(parents.shape, int)
+        for g in range(len(rep)):
+            ll, empty, empty_a = last[g]
+            fresh, keys = [], {}
             for s_i in range(s_n):
-                key = (int(parents[g, s_i]), -1 if empty[s_i] else s_i)
+                key = (int(stage_uid[g, s_i]), -1 if empty[s_i] else s_i)
                 j = keys.get(key)
                 if j is None:
                     j = keys[key] = n_new
@@ -256,12 +301,12 @@ def _fast_steps(
                     fresh.append(s_i)
                 new_uid[g, s_i] = j
             if fresh:
-                new_cols.append(plw[:, fresh] + ll[fresh].T)
-                new_logf.append(ll[fresh].T + log_mix[:, inv[g, fresh]])
-            members = gid == g
-            det[members] |= det_g[None, :]
+                sid = stage_uid[g, fresh]
+                new_cols.append(stage[:, sid] + ll[fresh].T)
+                new_logf.append(ll[fresh].T + log_mix[:, sid])
+            det[gid == g] |= ~(empty & empty_a)[None, :]
         cols = np.hstack(new_cols)
-        h = column_entropy(StepColumns(x, x_prev, tri, cols), np.hstack(new_logf))
+        h = column_entropy(StepColumns(x, x_stage, tri, cols), np.hstack(new_logf))
         ent[:, :, k] = h[new_uid[gid]]
         cols = cols - _col_max(cols)[None, :]  # scale: every use of a column is invariant
         uid = new_uid

@@ -46,7 +46,10 @@ def test_k_looks_equal_k_sequential_filter_updates(k_looks):
     uniforms[:, 1:, 0] = uniforms[:, :1, 0]
     normals = rng.standard_normal((s_n, k_looks, SENSOR.obs_dim))
     w = np.tile(np.exp(lw), (s_n, 1))
-    ll, empty, zs = looks_log_likelihood(SENSOR, looks, 0, 1, k_looks, x, w, uniforms, normals)
+    x_looks = np.stack([x] * k_looks)  # a target standing still over the step
+    ll, empty, zs = looks_log_likelihood(
+        SENSOR, looks, 0, 1, k_looks, x_looks, w, uniforms, normals
+    )
     assert zs.shape == (k_looks, s_n, SENSOR.obs_dim)
     seen = ~np.isnan(zs[:, :, 0])
     assert seen.any() and not seen.all()  # some looks see the target, some do not
@@ -64,7 +67,9 @@ def test_k_looks_equal_k_sequential_filter_updates(k_looks):
             atol=1e-15,
         )
     # one target per sample: with no bearing noise every detecting look reads the same particle
-    zero = looks_log_likelihood(SENSOR, looks, 0, 1, k_looks, x, w, uniforms, 0.0 * normals)[2]
+    zero = looks_log_likelihood(SENSOR, looks, 0, 1, k_looks, x_looks, w, uniforms, 0.0 * normals)[
+        2
+    ]
     for s in range(s_n):
         hits = [j for j in range(k_looks) if not np.isnan(zero[j, s, 0])]
         picked = set()
@@ -73,6 +78,32 @@ def test_k_looks_equal_k_sequential_filter_updates(k_looks):
             d = np.linalg.norm(pred.bearing - zero[j, s][None, :], axis=1)
             picked.add(int(np.argmin(d)))
         assert len(picked) <= 1
+
+
+def test_moving_target_looks_sum_each_looks_likelihood_where_the_particles_are():
+    """With the particles moving between looks, each look's likelihood is taken at the
+    particles' positions at that look, and a detection reads the picked particle there."""
+    rng = np.random.default_rng(4)
+    kl, s_n = 3, 10
+    x_looks = rng.normal([30.0, 0.0], [10.0, 10.0], (1, 200, 2)) + np.cumsum(
+        rng.normal(0.0, 2.0, (kl, 200, 2)), axis=0
+    )
+    looks = PLATFORM.rollout(STATE, np.repeat(np.array([[0.0]]), kl, axis=1), 1.0 / kl)
+    uniforms = rng.random((s_n, kl, N_UNIFORMS))
+    uniforms[:, 1:, 0] = uniforms[:, :1, 0]
+    w = np.full((s_n, 200), 1.0 / 200)
+    normals = np.zeros((s_n, kl, 2))
+    ll, _, zs = looks_log_likelihood(SENSOR, looks, 0, 0, kl, x_looks, w, uniforms, normals)
+    want = np.zeros((s_n, 200))
+    for j in range(kl):
+        sensor = SENSOR.at(_pose(looks, 0, j))
+        pred = sensor.predict(x_looks[j])
+        for s in range(s_n):
+            z = zs[j, s]
+            want[s] += sensor.log_likelihood(None if np.isnan(z[0]) else z, x_looks[j])
+            if not np.isnan(z[0]):  # noise-free: the bearing of one particle at look j
+                assert np.min(np.linalg.norm(pred.bearing - z, axis=1)) < 1e-12
+    np.testing.assert_allclose(ll, want)
 
 
 def test_looks_are_poses_along_the_step_ending_at_its_end():
@@ -151,11 +182,13 @@ def test_batched_looks_equal_the_reference(kwargs, stabilise):
     uniforms = rng.random((16, kl, N_UNIFORMS))
     uniforms[:, 1:, 0] = uniforms[:, :1, 0]
     normals = rng.standard_normal((16, kl, 2))
-    batch = LookBatch(sensor, looks, np.arange(3), 1, kl, x)
+    x_looks = x[None, :, :] + np.cumsum(rng.normal(0.0, 0.6, (kl, 400, 2)), axis=0)
+    batch = LookBatch(sensor, looks, np.arange(3), 1, kl, x_looks)
     seen = 0
-    for ci in range(3):
-        ref = looks_log_likelihood(sensor, looks, ci, 1, kl, x, w, uniforms, normals)
-        got = batch.log_likelihood(ci, w, uniforms, normals)
+    for ci, (j0, j1) in zip(range(3), [(0, kl), (0, kl - 1), (kl - 1, kl)], strict=True):
+        ref = looks_log_likelihood(sensor, looks, ci, 1, kl, x_looks, w, uniforms, normals, j0, j1)
+        got = batch.log_likelihood(ci, w, uniforms, normals, j0, j1)
+        assert got[2].shape == (j1 - j0, 16, 2)
         np.testing.assert_array_equal(got[1], ref[1])
         np.testing.assert_allclose(got[2], ref[2], rtol=0, atol=1e-12, equal_nan=True)
         finite = np.isfinite(ref[0])
