@@ -433,3 +433,33 @@ def test_full_fidelity_azimuth_is_the_classified_blob_ground_azimuth():
     det.classifier = SimpleNamespace(detect=lambda image, camera, rng: [])
     det.measurement = "azimuth"
     assert det(SimpleNamespace(image=None, pose=pose)) is None
+
+
+def test_sim4_full_fidelity_filters_every_frame_and_plans_with_k_looks(monkeypatch):
+    """--fidelity full: the filter takes every rendered frame (the camera's 10 Hz, as `companion
+    run` does) and the RHC plans with K = 10 looks per 1 s step; the paper fidelity keeps one."""
+    from companion.experiments import sim_runner
+
+    calls, configs = [], []
+    real_call = sim_runner.FullFidelityDetector.__call__
+    real_planner = sim_runner.RecedingHorizonPlanner
+
+    def counting(self, frame):
+        calls.append(frame.time_s)
+        return real_call(self, frame)
+
+    class Recording(real_planner):
+        def __init__(self, platform, motion, sensor, config=None):
+            configs.append(config)
+            super().__init__(platform, motion, sensor, config)
+
+    monkeypatch.setattr(sim_runner.FullFidelityDetector, "__call__", counting)
+    monkeypatch.setattr(sim_runner, "RecedingHorizonPlanner", Recording)
+    spec = paper_specs(n_samples=2)["sim4"]
+    log, _ = run_one(spec, spec.controllers[0], 1, n_particles=50, fidelity="full", duration_s=2.0)
+    assert len(log.time_s) == 2
+    assert len(calls) == 20 and np.allclose(np.diff(calls), 0.1)
+    assert configs[0].frames_per_step == 10
+    configs.clear()
+    run_one(spec, spec.controllers[0], 1, n_particles=50, duration_s=2.0)
+    assert configs[0].frames_per_step == 1

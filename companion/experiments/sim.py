@@ -50,6 +50,9 @@ class ExperimentSpec:
     measurement: str = "bearing2"
     # per-run approach metrics (sim3: does the path curve away before it approaches?)
     approach_metrics: bool = False
+    # the entropy estimator of the run: the filter's realised entropy and the planner's predicted
+    # one (one estimator for both; the paper's is piecewise-linear)
+    estimator: str = "piecewise-linear"
 
 
 def paper_specs(
@@ -57,12 +60,19 @@ def paper_specs(
     mode: str = "fast",
     tie_break: str = "intercept",
     sim3_measurement: str = "azimuth",
+    estimator: str = "piecewise-linear",
 ) -> dict[str, ExperimentSpec]:
     """The three experiments with the paper's values (Tables 2, Simulations 2-4). Simulation 3's
     sensor is bearing-only by default (``sim3_measurement="azimuth"``: eq. (18)'s scalar z~ and
     the paper's "better triangulation with the bearing-only sensor"); sim2 and sim4 keep the
     two-angle bearing."""
-    common = {"n_u": 5, "n_samples": n_samples, "mode": mode, "tie_break": tie_break}
+    common = {
+        "n_u": 5,
+        "n_samples": n_samples,
+        "mode": mode,
+        "tie_break": tie_break,
+        "estimator": estimator,
+    }
     sim4_rhc = RhcConfig(n_c=3, horizon_steps=6, dt_s=1.0, **common)
     # the greedy baseline ("information surfing"): the same planner with a one-step horizon
     greedy = RhcConfig(n_c=1, horizon_steps=1, dt_s=1.0, **common)
@@ -78,6 +88,7 @@ def paper_specs(
             6,
             None,
             predict_proportional=True,
+            estimator=estimator,
         ),
         "sim3": ExperimentSpec(
             "sim3",
@@ -92,6 +103,7 @@ def paper_specs(
             "mean_entropy",
             measurement=sim3_measurement,
             approach_metrics=True,
+            estimator=estimator,
         ),
         "sim4": ExperimentSpec(
             "sim4",
@@ -105,5 +117,6 @@ def paper_specs(
             ),
             6,
             "time_avg_cost",
+            estimator=estimator,
         ),
     }

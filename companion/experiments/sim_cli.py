@@ -17,6 +17,7 @@ from companion.experiments.sim_plots import (
     plot_experiment,
 )
 from companion.experiments.sim_runner import run_experiment
+from companion.planning.options import PLANNER_ESTIMATORS
 from infotrack.config import UserError
 from infotrack.runlog import output_path, write_output_json
 
@@ -36,7 +37,7 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
         raise UserError(f"--duration-s: must be > 0, got {args.duration_s}")
     fidelity = getattr(args, "fidelity", "paper")
     sensor = getattr(args, "sensor", "azimuth")  # sim3's option; sim2/sim4 keep bearing2
-    spec = paper_specs(args.samples, args.mode, args.tie_break, sensor)[name]
+    spec = paper_specs(args.samples, args.mode, args.tie_break, sensor, args.estimator)[name]
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     log_fh = None
     if args.out is not None:
@@ -118,11 +119,19 @@ def _register(name: str, help_text: str) -> Any:
         )
         p.add_argument(
             "--tie-break",
-            choices=("intercept", "distance", "none"),
+            choices=("intercept", "distance", "mass", "none"),
             default="intercept",
             help="RHC choice among statistically tied candidates: intercept (soonest in view "
             "under a base policy beyond the horizon, the default), distance (ending nearest the "
-            "predicted target) or none (the paper's plain argmin)",
+            "predicted target), mass (the most predicted mass soon in reach of its end) or none "
+            "(the paper's plain argmin)",
+        )
+        p.add_argument(
+            "--estimator",
+            choices=PLANNER_ESTIMATORS,
+            default="piecewise-linear",
+            help="the entropy estimator of the run, the filter's and the planner's alike "
+            "(default piecewise-linear, the paper's)",
         )
         p.add_argument(
             "--duration-s", type=float, default=None, help="override the scenario duration"

@@ -14,6 +14,7 @@ flightsim is imported lazily inside the runners (companion never depends on it o
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 from typing import Any
 
@@ -40,7 +41,6 @@ from infotrack.config import UserError
 
 GUIDED = 15
 U_MAX = 0.2  # Table 2
-ENTROPY_ESTIMATOR = "piecewise-linear"  # the paper's
 SNAPSHOTS = {"sim2": (6, 18, 34), "sim3": (), "sim4": (4, 20, 40)}
 
 
@@ -58,7 +58,8 @@ def _scenario_for(
     raw = copy.deepcopy(base.raw)
     for section, keys in (overrides or {}).items():
         raw.setdefault(section, {}).update(keys)
-    raw.setdefault("camera", {})["rate_hz"] = 1.0 / float(raw["rates"]["control_dt_s"])
+    if fidelity != "full":  # the paper's sensor: one look per control step
+        raw.setdefault("camera", {})["rate_hz"] = 1.0 / float(raw["rates"]["control_dt_s"])
     raw.setdefault("aircraft", {})["vehicle"] = "jsbsim" if fidelity == "full" else "kinematic"
     if duration_s is not None:
         raw["duration_s"] = float(duration_s)
@@ -183,13 +184,23 @@ def run_one(
     plan_rng = np.random.default_rng(plan_ss)
     platform = CoordinatedTurn(U_MAX)
     planner = None
+    # the planner's looks per step: the frames the filter gets (1 in the paper's setting)
+    looks = max(1, round(float(scenario.rates.camera_hz) * dt))
     if controller.kind == "rhc":
-        planner = RecedingHorizonPlanner(platform, motion, sensor, controller.rhc)
+        rhc = controller.rhc
+        if looks != rhc.frames_per_step and fidelity == "full":
+            rhc = dataclasses.replace(rhc, frames_per_step=looks)
+        planner = RecedingHorizonPlanner(platform, motion, sensor, rhc)
     prop = ProportionalController(controller.gain_per_s, U_MAX)
     predictor = None
     if spec.predict_proportional:
         predictor = RecedingHorizonPlanner(
-            platform, motion, sensor, RhcConfig(n_u=1, n_c=1, horizon_steps=spec.cost_horizon_steps)
+            platform,
+            motion,
+            sensor,
+            RhcConfig(
+                n_u=1, n_c=1, horizon_steps=spec.cost_horizon_steps, estimator=spec.estimator
+            ),
         )
     log = RunLog()
     if planner is not None and math.isclose(controller.rhc.dt_s, dt):
@@ -198,6 +209,7 @@ def run_one(
         log.predicted_horizon_steps = predictor.config.horizon_steps
     done = False
     k = 0
+    filter_time_s = float(sim.time_s)
     while not done:
         vs = sim.vehicle_state()
         state = PlatformState(
@@ -249,15 +261,25 @@ def run_one(
             log.snapshots.append(snap)
         res = sim.step(float(bank_angle(state.speed_mps, u)))
         done = bool(res.terminated)
-        pf.predict(dt)
         z = None
         pose = res.state.pose()
-        if res.frames:
+        if detector is not None and res.frames:  # every frame, as `companion run` takes them
+            seen = False
+            for frame in res.frames:
+                pf.predict(frame.time_s - filter_time_s)
+                filter_time_s = frame.time_s
+                z = detector(frame)
+                seen |= z is not None
+                pf.update(sensor.at(frame.pose), z)
+            pose = frame.pose
+            z = () if seen else None
+        else:
+            pf.predict(dt)
+            filter_time_s += dt
+        if detector is None and res.frames:
             frame = res.frames[-1]
             pose = frame.pose
-            if detector is not None:
-                z = detector(frame)
-            elif spec.measurement == "azimuth":
+            if spec.measurement == "azimuth":
                 # detected or not from the simulator's eq. (18) draw (footprint, P_miss); the
                 # azimuth noise from the run's own seeded stream, one draw per frame, seen or not
                 normal = float(obs_rng.standard_normal())
@@ -272,7 +294,7 @@ def run_one(
         log.uav_ne.append([float(pose.position_ned[0]), float(pose.position_ned[1])])
         log.target_ne.append([float(truth[0]), float(truth[1])])
         log.estimate_ne.append(pf.estimate()[0].tolist())
-        log.entropy.append(float(pf.entropy(ENTROPY_ESTIMATOR)))
+        log.entropy.append(float(pf.entropy(spec.estimator)))
         log.detected.append(z is not None)
         log.in_footprint.append(bool(scenario.camera.in_footprint(pose, truth[None, :])[0]))
         log.u.append(float(u))

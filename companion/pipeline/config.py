@@ -18,7 +18,7 @@ import numpy as np
 from camera.classify import ColourClassifier
 from camera.geometry import CameraModel
 from camera.target import TargetAppearance
-from companion.planning.options import PLANNER_ESTIMATORS
+from companion.planning.options import PLANNER_ESTIMATORS, TIE_BREAKS
 from infotrack.bundled import SCENARIOS_DIR, resolve_bundled
 from infotrack.config import ConfigError, Field, in_file, load_toml, read_table
 from infotrack.geodesy import Home
@@ -114,7 +114,7 @@ PLANNER_FIELDS = (
         "tie_break",
         str,
         "distance",
-        choices=("none", "distance", "intercept"),
+        choices=TIE_BREAKS,
         doc="among candidates tied within their 3-sigma bounds, take the one ending nearest the "
         "predicted target (distance), or the one from whose end a base policy sees it soonest "
         "(intercept); none: the paper's plain argmin",

@@ -2,6 +2,6 @@
 before any planner is built)."""
 
 MODES = ("fast", "faithful")
-TIE_BREAKS = ("none", "distance", "intercept")
+TIE_BREAKS = ("none", "distance", "intercept", "mass")
 MIXTURES = ("float32", "exact")
 PLANNER_ESTIMATORS = ("piecewise-linear", "boers")

@@ -72,6 +72,7 @@ from companion.planning.scoring import (
 )
 from companion.planning.terminal import predicted_track
 from companion.planning.tie_break import (
+    most_mass_in_reach,
     nearest_end,
     predicted_mean,
     soonest_in_view,
@@ -247,6 +248,19 @@ class RecedingHorizonPlanner:
         cfg = self.config
         if cfg.tie_break == "distance":
             return nearest_end(rollout, tied, self.predicted_mean(positions, log_weights, rng))
+        if cfg.tie_break == "mass":
+            x = np.asarray(positions, float).reshape(-1, 2)
+            for _ in range(cfg.horizon_steps):
+                x = self.motion.sample(x, cfg.dt_s, rng)
+            return most_mass_in_reach(
+                rollout,
+                tied,
+                x,
+                log_weights,
+                state.speed_mps,
+                state.speed_mps / self.platform.u_max,
+                cfg.horizon_steps * cfg.dt_s,
+            )
         track = predicted_track(
             self.motion,
             positions,

@@ -193,9 +193,13 @@ def boers_columns(step: StepColumns, logf: np.ndarray) -> np.ndarray:
     m = np.max(lp, axis=0)
     ok = np.isfinite(m)
     e = np.exp(lp - np.where(ok, m, 0.0)[None, :])
+    # a particle whose parent weight fell below the float32 mixture's floor has no mixture value
+    # (log f = -inf) and a posterior weight below exp(-43) of the largest: it is left out
+    use = (e > 0.0) & np.isfinite(logf)
     z = np.sum(e, axis=0)
     with np.errstate(divide="ignore", invalid="ignore"):
-        cross = np.sum(np.where(e > 0.0, e * np.where(e > 0.0, logf, 0.0), 0.0), axis=0) / z
+        cross = np.sum(np.where(use, e * np.where(use, logf, 0.0), 0.0), axis=0)
+        cross /= np.sum(np.where(use, e, 0.0), axis=0)
         return np.where(ok, m + np.log(z) - cross, np.nan)
 
 

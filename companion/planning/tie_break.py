@@ -4,7 +4,10 @@ Candidates are tied with the best when the mean of their paired cost difference 
 sampled sequences is within its 3-sigma bound (``tied_with_best``). ``"distance"`` then takes the
 one ending nearest the target mean predicted to the end of the horizon (``predicted_mean``,
 ``nearest_end``); ``"intercept"`` the one from whose end the base policy of ``planning.terminal``
-sees the predicted target soonest, then the nearest (``soonest_in_view``). Without a tie-break a
+sees the predicted target soonest, then the nearest (``soonest_in_view``); ``"mass"`` the one from
+whose end state the most predicted probability mass is soonest within reach (``most_mass_in_reach``:
+a cost-to-go for search, where the mean of a spread or multi-modal cloud, a ring of roads, can lie
+where no target is). Without a tie-break a
 target beyond the horizon's reach makes every candidate cost the same and the choice is noise.
 Kept apart from the search so the rules read on their own. Pure: randomness comes from the
 ``numpy.random.Generator`` passed in.
@@ -87,4 +90,36 @@ def soonest_in_view(
     )
     aim = track[0]
     order = np.lexsort((np.linalg.norm(end - aim, axis=1), seconds))
+    return int(ti[order[0]])
+
+
+def most_mass_in_reach(
+    rollout: Rollout,
+    tied: np.ndarray,
+    positions: np.ndarray,
+    log_weights: np.ndarray,
+    speed_mps: float,
+    turn_radius_m: float,
+    horizon_s: float,
+) -> int:
+    """The ``tied`` candidate whose end state has the most predicted mass soon in reach:
+    ``sum_i w_i exp(-t_i / horizon_s)`` over the particles (predicted to the horizon's end), with
+    ``t_i`` a lower bound of the time to fly there (the turn toward the particle at
+    ``turn_radius_m`` then the straight line, at ``speed_mps``): a discounted expected mass, the
+    value of ending there for what lies beyond the horizon. The planner discounts over its own
+    horizon: mass a horizon's flight away counts ``1/e`` of mass at hand, so near mass decides
+    (with a long discount every interior point of a ring is worth about its mean distance, and
+    the empty centre would win again)."""
+    ti = np.flatnonzero(tied)
+    x = np.asarray(positions, float).reshape(-1, 2)
+    w = np.exp(normalize_log_weights(np.asarray(log_weights, float)))
+    end = _end_points(rollout, ti)
+    yaw = rollout.yaw[ti, -1]
+    dn = x[None, :, 0] - end[:, None, 0]
+    de = x[None, :, 1] - end[:, None, 1]
+    dist = np.hypot(dn, de)
+    turn = np.abs(np.angle(np.exp(1j * (np.arctan2(de, dn) - yaw[:, None]))))
+    seconds = (dist + turn_radius_m * turn) / max(speed_mps, 1e-6)
+    value = np.exp(-seconds / max(horizon_s, 1e-6)) @ w
+    order = np.lexsort((-value,))
     return int(ti[order[0]])
