@@ -137,14 +137,19 @@ class RoadNetwork:
         return self._direction[np.asarray(road, int)]
 
     def advance(
-        self, points: np.ndarray, distance: np.ndarray | float, sign: np.ndarray | float
+        self,
+        points: np.ndarray,
+        distance: np.ndarray | float,
+        sign: np.ndarray | float,
+        arc: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """Nominal next positions of (N, 2) points moved ``distance`` along their nearest road in
         direction ``sign`` (+1 vertex order, -1 reverse). Returns (positions (N, 2), on_road (N,));
         points farther than ``capture_m`` from every road are returned unchanged with on_road False.
+        ``arc``: the points' ``arc_position`` when the caller has it already.
         """
         p = np.asarray(points, float).reshape(-1, 2)
-        road, s, dist = self.arc_position(p)
+        road, s, dist = self.arc_position(p) if arc is None else arc
         on = dist <= self.capture_m
         out = p.copy()
         if np.any(on):

@@ -106,14 +106,14 @@ PLANNER_FIELDS = (
     Field(
         "estimator",
         str,
-        "piecewise-linear",
+        "boers",
         choices=PLANNER_ESTIMATORS,
         doc="the step entropy the planner scores candidates with",
     ),
     Field(
         "tie_break",
         str,
-        "distance",
+        "mass",
         choices=TIE_BREAKS,
         doc="among candidates tied within their 3-sigma bounds, take the one ending nearest the "
         "predicted target (distance), or the one from whose end a base policy sees it soonest "

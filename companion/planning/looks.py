@@ -149,9 +149,8 @@ class LookBatch:
             inside[:] = False
         shape = (len(rows), kl, x_looks.shape[1])
         self.inside = inside.reshape(shape)
-        self.bearing = np.stack([np.arctan2(xc, zc), np.arctan2(yc, zc)], axis=-1).reshape(
-            (*shape, 2)
-        )
+        # camera coordinates; the bearings are taken where a look saw something (``_bearing``)
+        self._xyz = tuple(a.reshape(shape) for a in (xc, yc, zc))
         if sensor.detection_range_m is None:
             pm = np.full(shape, sensor.p_miss)
         else:
@@ -172,29 +171,65 @@ class LookBatch:
         """``looks_log_likelihood`` for row ``g`` of the batch and its looks ``j0 .. j1 - 1``:
         (ll (S, N), empty (S,), zs (J, S, 2)) from the same random numbers, the Gaussian sums as
         matrix products."""
+        z, seen = self.draw(g, w, uniforms, normals)
         looks = slice(j0, j1)
-        inside, bearing, pm = self.inside[g, looks], self.bearing[g, looks], self.p_miss[g, looks]
-        uniforms, normals = uniforms[:, looks], normals[:, looks]
+        ll = self.summed(g, z, seen, j0, j1)
+        return ll, ~seen[:, looks].any(axis=1), z[:, looks].transpose(1, 0, 2)
+
+    def _bearing(
+        self, g: int, looks: slice | np.ndarray, particles: np.ndarray | None
+    ) -> np.ndarray:
+        """Bearing angles (J, M, 2) of row ``g``'s looks ``looks`` to the particles
+        ``particles`` (None: all), in the camera frame as ``predicted_bearing``."""
+        xc, yc, zc = (a[g, looks] for a in self._xyz)
+        if particles is not None:
+            xc, yc, zc = xc[:, particles], yc[:, particles], zc[:, particles]
+        return np.stack([np.arctan2(xc, zc), np.arctan2(yc, zc)], axis=-1)
+
+    def draw(
+        self, g: int, w: np.ndarray, uniforms: np.ndarray, normals: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Row ``g``'s observations (S, K, 2) (NaN: nothing seen) and which looks saw something
+        (S, K): one target pick per sample (``sample_many``'s, shared by the looks), each look's
+        own miss, bearing noise and clutter draws."""
+        inside, pm = self.inside[g], self.p_miss[g]
         sigma = self.sensor.sigma
-        s_n, n = w.shape
-        cdf = np.cumsum(w, axis=1)  # the target pick of ``sample_many``, shared by the looks
+        n = w.shape[1]
+        cdf = np.cumsum(w, axis=1)
         target = uniforms[:, 0, 0] * cdf[:, -1]
         idx = np.minimum((cdf < target[:, None]).sum(axis=1), n - 1)  # (S,)
         det = inside[:, idx].T & (uniforms[:, :, 1] >= pm[:, idx].T)  # (S, K)
-        z = bearing[:, idx, :].transpose(1, 0, 2) + sigma * normals  # (S, K, 2)
+        z = self._bearing(g, slice(None), idx).transpose(1, 0, 2) + sigma * normals  # (S, K, 2)
         z = np.where(det[:, :, None], z, np.nan)
-        pfa = self.sensor.false_alarm_prob
-        clutter = ~det & (uniforms[:, :, 2] < pfa)
+        clutter = ~det & (uniforms[:, :, 2] < self.sensor.false_alarm_prob)
         if np.any(clutter):
             lo, hi = self.sensor.bearing_lo, self.sensor.bearing_hi
             z[clutter] = lo + uniforms[:, :, 3:5][clutter] * (hi - lo)
-        seen = det | clutter
+        return z, det | clutter
+
+    def summed(
+        self, g: int, z: np.ndarray, seen: np.ndarray, j0: int = 0, j1: int | None = None
+    ) -> np.ndarray:
+        """The summed log-likelihood (S, N) of row ``g``'s observations ``z`` (S, K, 2) of
+        looks ``j0 .. j1 - 1`` (``seen`` (S, K): which saw something)."""
+        looks = slice(j0, j1)
+        inside, pm = self.inside[g, looks], self.p_miss[g, looks]
+        z, seen = z[:, looks], seen[:, looks]
+        sigma = self.sensor.sigma
+        s_n = z.shape[0]
+        n = inside.shape[1]
+        pfa = self.sensor.false_alarm_prob
         seen_f = seen.astype(float)
         log_no_fa = math.log1p(-pfa)
         log_empty = np.where(inside, np.log(pm), 0.0) + log_no_fa  # (K, N)
         ll = (1.0 - seen_f) @ log_empty
         log_norm = math.log(2.0 * math.pi * sigma**2)  # two angles: 0.5 dim log(2 pi s^2)
         log_hit = np.log1p(-pm)
+        used = np.flatnonzero(seen.any(axis=0))  # the looks with something seen
+        if len(used) == 0:
+            return ll
+        bearing = np.zeros((inside.shape[0], n, 2))
+        bearing[used] = self._bearing(g, j0 + used, None)
         if pfa == 0.0:
             ll += seen_f @ np.where(inside, log_hit, 0.0)
             zd = np.where(seen[:, :, None], z, 0.0)
@@ -210,7 +245,7 @@ class LookBatch:
             (_clutter_terms if numba is not None else clutter_terms_numpy)(
                 *args, sigma, log_norm, log_fa, ll
             )
-        return ll, ~seen.any(axis=1), z.transpose(1, 0, 2)
+        return ll
 
 
 def clutter_terms_numpy(

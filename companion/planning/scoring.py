@@ -254,11 +254,15 @@ def _fast_steps(
         parents = uid[parent_gid[rep]]  # (G, S) parent column of each (group, sample)
         batch = LookBatch(sensor_model, looks, rep, k, kl, x_looks) if batched_looks else None
 
-        def seen_by(g, ci, w, j0, j1, batch=batch, x_looks=x_looks, k=k):
+        def seen_by(g, ci, w, batch=batch, x_looks=x_looks, k=k):
+            """(first K - 1 looks: ll, empty), (the last look: ll, empty) of group ``g``."""
             if batch is not None:
-                return batch.log_likelihood(g, w, uniforms[k], normals[k], j0, j1)[:2]
-            args = (sensor_model, looks, ci, k, kl, x_looks, w, uniforms[k], normals[k], j0, j1)
-            return looks_log_likelihood(*args)[:2]
+                z, seen = batch.draw(g, w, uniforms[k], normals[k])
+                first = (batch.summed(g, z, seen, 0, kl - 1), ~seen[:, : kl - 1].any(axis=1))
+                return first, (batch.summed(g, z, seen, kl - 1, kl), ~seen[:, kl - 1])
+            args = (sensor_model, looks, ci, k, kl, x_looks, w, uniforms[k], normals[k])
+            first = looks_log_likelihood(*args, 0, kl - 1)[:2] if kl > 1 else None
+            return first, looks_log_likelihood(*args, kl - 1, kl)[:2]
 
         # the first K - 1 looks: the "stage" columns, the filter before the step's last look
         last, stage_parts = [], []
@@ -273,8 +277,9 @@ def _fast_steps(
             w = np.exp(plw.T)
             w /= w.sum(axis=1, keepdims=True)
             empty_a = np.ones(s_n, bool)
+            first, last_look = seen_by(g, ci, w)
             if kl > 1:
-                ll_a, empty_a = seen_by(g, ci, w, 0, kl - 1)
+                ll_a, empty_a = first
                 fresh, keys = [], {}  # same pose: same parent + nothing seen = same column
                 for s_i in range(s_n):
                     key = (int(parents[g, s_i]), -1 if empty_a[s_i] else s_i)
@@ -285,7 +290,7 @@ def _fast_steps(
                         fresh.append(s_i)
                     stage_uid[g, s_i] = j
                 stage_parts.append(plw[:, fresh] + ll_a[fresh].T)
-            last.append((*seen_by(g, ci, w, kl - 1, kl), empty_a))
+            last.append((*last_look, empty_a))
         if kl > 1:
             stage = np.hstack(stage_parts)
         log_mix = log_mixture(x, x_stage, stage, dt_look, motion, mixture, binned)  # (N, U)

@@ -330,11 +330,12 @@ class RoadMotion(IsotropicMixtureMotion):
         if len(self.network) == 0 or self.v_nom_mps == 0.0:
             return x, np.zeros(n), idx
         step = self.v_nom_mps * dt
-        road, _, dist = self.network.arc_position(x)
+        arc = self.network.arc_position(x)  # one nearest-road search serves both directions
+        road, _, dist = arc
         on = dist <= self.network.capture_m
         sgn = self.network.direction_sign(road)
-        fwd, _ = self.network.advance(x, step, 1.0)
-        bwd, _ = self.network.advance(x, step, -1.0)
+        fwd, _ = self.network.advance(x, step, 1.0, arc)
+        bwd, _ = self.network.advance(x, step, -1.0, arc)
         first = np.where((on & (sgn < 0))[:, None], bwd, np.where(on[:, None], fwd, x))
         both = on & (sgn == 0)
         w_first = np.where(both, math.log(0.5), 0.0)
