@@ -273,6 +273,8 @@ def test_cli_sim4_writes_json_plot_and_run_directory(tmp_path, capsys):
             "60",
             "--samples",
             "3",
+            "--predictive-runs",
+            "2",
             "--duration-s",
             "8",
             "--json",
@@ -323,7 +325,8 @@ def test_cli_sim4_writes_json_plot_and_run_directory(tmp_path, capsys):
     for name, horizon in (("rhc", 6), ("greedy", 1)):
         cal = res["controllers"][name]["calibration"]
         assert cal["n_plans"] == 2 * (8 - horizon + 1)
-        assert cal["n_samples"] == 3 and sum(cal["rank_histogram"]) == cal["n_plans"]
+        # the predictive samples: 2 independent runs of the chosen sequence x N_s = 3
+        assert cal["n_samples"] == 6 and sum(cal["rank_histogram"]) == cal["n_plans"]
         assert 0.0 <= cal["coverage_90"] <= 1.0 and math.isfinite(cal["bias_nat"])
     assert png.stat().st_size > 1000 and (out / "sim4.png").exists()
     assert (tmp_path / "f_calibration.png").stat().st_size > 1000
@@ -334,8 +337,10 @@ def test_cli_sim4_writes_json_plot_and_run_directory(tmp_path, capsys):
     lines = (out / "steps.jsonl").read_text().splitlines()
     assert len(lines) == 3 * 2 * 8
     rec = json.loads(lines[0])
-    assert rec["controller"] == "rhc" and len(rec["predicted_samples"]) == 3
-    assert np.mean(rec["predicted_samples"]) == pytest.approx(rec["predicted_cost"])
+    assert rec["controller"] == "rhc" and len(rec["predicted_samples"]) == 6
+    # independent runs of the chosen sequence estimate the search's expected cost, not repeat it
+    assert rec["predicted_samples"][:3] != rec["predicted_samples"][3:]
+    assert abs(np.mean(rec["predicted_samples"]) - rec["predicted_cost"]) < 1.0
     printed = json.loads(capsys.readouterr().out)
     assert printed["paired"]["metric"] == "time_avg_cost"
     assert printed["controllers"]["rhc"]["calibration"] == res["controllers"]["rhc"]["calibration"]

@@ -53,6 +53,8 @@ class ExperimentSpec:
     # the entropy estimator of the run: the filter's realised entropy and the planner's predicted
     # one (one estimator for both; the paper's is piecewise-linear)
     estimator: str = "piecewise-linear"
+    # independent re-evaluations of each predicted sequence (``RhcConfig.predictive_runs``)
+    predictive_runs: int = 0
 
 
 def paper_specs(
@@ -61,6 +63,7 @@ def paper_specs(
     tie_break: str = "intercept",
     sim3_measurement: str = "azimuth",
     estimator: str = "piecewise-linear",
+    predictive_runs: int = 0,
 ) -> dict[str, ExperimentSpec]:
     """The three experiments with the paper's values (Tables 2, Simulations 2-4). Simulation 3's
     sensor is bearing-only by default (``sim3_measurement="azimuth"``: eq. (18)'s scalar z~ and
@@ -72,6 +75,7 @@ def paper_specs(
         "mode": mode,
         "tie_break": tie_break,
         "estimator": estimator,
+        "predictive_runs": predictive_runs,
     }
     sim4_rhc = RhcConfig(n_c=3, horizon_steps=6, dt_s=1.0, **common)
     # the greedy baseline ("information surfing"): the same planner with a one-step horizon
@@ -89,6 +93,7 @@ def paper_specs(
             None,
             predict_proportional=True,
             estimator=estimator,
+            predictive_runs=predictive_runs,
         ),
         "sim3": ExperimentSpec(
             "sim3",
@@ -104,6 +109,7 @@ def paper_specs(
             measurement=sim3_measurement,
             approach_metrics=True,
             estimator=estimator,
+            predictive_runs=predictive_runs,
         ),
         "sim4": ExperimentSpec(
             "sim4",
@@ -118,5 +124,6 @@ def paper_specs(
             6,
             "time_avg_cost",
             estimator=estimator,
+            predictive_runs=predictive_runs,
         ),
     }

@@ -37,7 +37,11 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
         raise UserError(f"--duration-s: must be > 0, got {args.duration_s}")
     fidelity = getattr(args, "fidelity", "paper")
     sensor = getattr(args, "sensor", "azimuth")  # sim3's option; sim2/sim4 keep bearing2
-    spec = paper_specs(args.samples, args.mode, args.tie_break, sensor, args.estimator)[name]
+    if args.predictive_runs < 0:
+        raise UserError(f"--predictive-runs: must be >= 0, got {args.predictive_runs}")
+    spec = paper_specs(
+        args.samples, args.mode, args.tie_break, sensor, args.estimator, args.predictive_runs
+    )[name]
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     log_fh = None
     if args.out is not None:
@@ -132,6 +136,14 @@ def _register(name: str, help_text: str) -> Any:
             default="piecewise-linear",
             help="the entropy estimator of the run, the filter's and the planner's alike "
             "(default piecewise-linear, the paper's)",
+        )
+        p.add_argument(
+            "--predictive-runs",
+            type=int,
+            default=20,
+            help="independent re-evaluations of each chosen sequence (its own particle "
+            "propagation each) that give the calibration's predictive spread (default 20; 0: "
+            "the search's own samples, which share one propagation)",
         )
         p.add_argument(
             "--duration-s", type=float, default=None, help="override the scenario duration"

@@ -199,7 +199,11 @@ def run_one(
             motion,
             sensor,
             RhcConfig(
-                n_u=1, n_c=1, horizon_steps=spec.cost_horizon_steps, estimator=spec.estimator
+                n_u=1,
+                n_c=1,
+                horizon_steps=spec.cost_horizon_steps,
+                estimator=spec.estimator,
+                predictive_runs=spec.predictive_runs,
             ),
         )
     log = RunLog()
@@ -231,7 +235,7 @@ def run_one(
                 float(plan.cost_mean[plan.best]),
                 float(plan.cost_bound[plan.best]),
             )
-            pred_samples = plan.costs[plan.best].tolist()
+            pred_samples = plan.best_costs.tolist()
         elif controller.kind == "straight":  # wings level: the reference passes of sim3-passes
             u = 0.0
         else:
@@ -244,6 +248,15 @@ def run_one(
                 pred_cost = float(ev.costs.mean())
                 pred_bound = float(3.0 * ev.costs.std() / math.sqrt(ev.costs.shape[1] - 1))
                 pred_samples = ev.costs[0].tolist()
+                runs = predictor.config.predictive_runs
+                if runs:  # the predictive spread, as the RHC's (``RhcConfig.predictive_runs``)
+                    pred_samples = [
+                        c
+                        for _ in range(runs)
+                        for c in predictor.evaluate(
+                            state, ps.positions, ps.log_weights, seq[None, :], plan_rng, 20
+                        ).costs[0]
+                    ]
         if k in snapshot_steps:
             snap: dict[str, Any] = {
                 "step": k,

@@ -64,6 +64,7 @@ class PlanController:
                 tie_break=p["tie_break"],
                 frames_per_step=cfg.frames_per_step,
                 estimator=p["estimator"],
+                predictive_runs=p["predictive_runs"],
             )
             self.planner = RecedingHorizonPlanner(self.platform, motion, sensor, rhc)
         self.prop = ProportionalController(p["gain_per_s"], p["u_max_rad_s"])

@@ -104,6 +104,15 @@ PLANNER_FIELDS = (
         "rate times dt_s (the frames the filter will really get)",
     ),
     Field(
+        "predictive_runs",
+        int,
+        0,
+        lo=0,
+        hi=100,
+        doc="independent re-evaluations of the chosen sequence (each its own particle "
+        "propagation) whose costs give the calibration's predictive spread",
+    ),
+    Field(
         "estimator",
         str,
         "boers",

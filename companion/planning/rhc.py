@@ -110,6 +110,10 @@ class RhcConfig:
     frames_per_step: int = 1
     # the step entropy the candidates are scored with (``PLANNER_ESTIMATORS``)
     estimator: str = "piecewise-linear"
+    # independent re-evaluations of the chosen sequence, each with its own particle propagation
+    # (``Plan.predictive``): the fast search shares one propagation across samples (common random
+    # numbers), so its samples understate the spread of the cost the filter will have
+    predictive_runs: int = 0
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -124,6 +128,8 @@ class RhcConfig:
             raise ValueError(f"tie_break must be one of {TIE_BREAKS}, got {self.tie_break!r}")
         if self.mixture not in MIXTURES:
             raise ValueError(f"mixture must be one of {MIXTURES}, got {self.mixture!r}")
+        if self.predictive_runs < 0:
+            raise ValueError(f"predictive_runs must be >= 0, got {self.predictive_runs!r}")
         if self.frames_per_step < 1:
             raise ValueError(f"frames_per_step must be >= 1, got {self.frames_per_step!r}")
         if self.estimator not in PLANNER_ESTIMATORS:
@@ -146,12 +152,20 @@ class Plan:
     step_entropy_mean: np.ndarray  # (C, T) predicted expected entropy per step
     n_samples: int
     rollout: Rollout
-    costs: np.ndarray  # (C, S) each candidate's sampled costs J^s (the predictive spread)
+    costs: np.ndarray  # (C, S) each candidate's sampled costs J^s
+    # the chosen sequence's costs from ``predictive_runs`` independent evaluations (R S,), or None
+    predictive: np.ndarray | None = None
 
     @property
     def sequence(self) -> np.ndarray:
         """The chosen control sequence (T,)."""
         return self.controls[self.best]
+
+    @property
+    def best_costs(self) -> np.ndarray:
+        """The chosen sequence's sampled costs: the predictive runs' when there are any (the
+        honest spread), else the search's own samples."""
+        return self.costs[self.best] if self.predictive is None else self.predictive
 
     @property
     def u(self) -> float:
@@ -166,7 +180,7 @@ class Plan:
             "cost_bound": self.cost_bound.tolist(),
             "p_detect": self.p_detect.tolist(),
             "n_samples": self.n_samples,
-            "best_costs": self.costs[self.best].tolist(),
+            "best_costs": self.best_costs.tolist(),
         }
 
 
@@ -214,6 +228,17 @@ class RecedingHorizonPlanner:
             tied = tied_with_best(ev.costs, best)
             if np.count_nonzero(tied) > 1:
                 best = self._break_tie(state, positions, log_weights, rollout, tied, rng)
+        predictive = None
+        if cfg.predictive_runs:
+            chosen = controls[best : best + 1]
+            predictive = np.concatenate(
+                [
+                    self.evaluate(state, positions, log_weights, chosen, rng, cfg.n_samples).costs[
+                        0
+                    ]
+                    for _ in range(cfg.predictive_runs)
+                ]
+            )
         return Plan(
             controls,
             best,
@@ -224,6 +249,7 @@ class RecedingHorizonPlanner:
             ev.costs.shape[1],
             rollout,
             ev.costs,
+            predictive,
         )
 
     def predicted_mean(
