@@ -50,9 +50,10 @@ class ExperimentSpec:
     measurement: str = "bearing2"
     # per-run approach metrics (sim3: does the path curve away before it approaches?)
     approach_metrics: bool = False
-    # the entropy estimator of the run: the filter's realised entropy and the planner's predicted
-    # one (one estimator for both; the paper's is piecewise-linear)
+    # the planner's step entropy (the paper's: piecewise-linear) and the filter's realised one
+    # (``tracking.entropy``; the paper's the same, the project's default quadrature)
     estimator: str = "piecewise-linear"
+    entropy: str = "piecewise-linear"
     # independent re-evaluations of each predicted sequence (``RhcConfig.predictive_runs``)
     predictive_runs: int = 0
 
@@ -64,11 +65,13 @@ def paper_specs(
     sim3_measurement: str = "azimuth",
     estimator: str = "piecewise-linear",
     predictive_runs: int = 0,
+    entropy: str | None = None,
 ) -> dict[str, ExperimentSpec]:
     """The three experiments with the paper's values (Tables 2, Simulations 2-4). Simulation 3's
     sensor is bearing-only by default (``sim3_measurement="azimuth"``: eq. (18)'s scalar z~ and
     the paper's "better triangulation with the bearing-only sensor"); sim2 and sim4 keep the
-    two-angle bearing."""
+    two-angle bearing. ``estimator`` is the planner's step entropy, ``entropy`` the filter's
+    realised one (default: the same estimator)."""
     common = {
         "n_u": 5,
         "n_samples": n_samples,
@@ -94,6 +97,7 @@ def paper_specs(
             predict_proportional=True,
             estimator=estimator,
             predictive_runs=predictive_runs,
+            entropy=entropy or estimator,
         ),
         "sim3": ExperimentSpec(
             "sim3",
@@ -110,6 +114,7 @@ def paper_specs(
             approach_metrics=True,
             estimator=estimator,
             predictive_runs=predictive_runs,
+            entropy=entropy or estimator,
         ),
         "sim4": ExperimentSpec(
             "sim4",
@@ -125,5 +130,6 @@ def paper_specs(
             "time_avg_cost",
             estimator=estimator,
             predictive_runs=predictive_runs,
+            entropy=entropy or estimator,
         ),
     }

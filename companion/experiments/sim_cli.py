@@ -18,6 +18,7 @@ from companion.experiments.sim_plots import (
 )
 from companion.experiments.sim_runner import run_experiment
 from companion.planning.options import PLANNER_ESTIMATORS
+from companion.tracking.entropy import ESTIMATORS
 from infotrack.config import UserError
 from infotrack.runlog import output_path, write_output_json
 
@@ -40,7 +41,13 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
     if args.predictive_runs < 0:
         raise UserError(f"--predictive-runs: must be >= 0, got {args.predictive_runs}")
     spec = paper_specs(
-        args.samples, args.mode, args.tie_break, sensor, args.estimator, args.predictive_runs
+        args.samples,
+        args.mode,
+        args.tie_break,
+        sensor,
+        args.estimator,
+        args.predictive_runs,
+        args.entropy,
     )[name]
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     log_fh = None
@@ -133,9 +140,17 @@ def _register(name: str, help_text: str) -> Any:
         p.add_argument(
             "--estimator",
             choices=PLANNER_ESTIMATORS,
-            default="piecewise-linear",
-            help="the entropy estimator of the run, the filter's and the planner's alike "
-            "(default piecewise-linear, the paper's)",
+            default="boers",
+            help="the planner's step entropy (default boers; quadrature: the filter's own "
+            "estimator batched, accurate to 0.02 nat and 2-3x slower; piecewise-linear: the "
+            "paper's)",
+        )
+        p.add_argument(
+            "--entropy",
+            choices=tuple(ESTIMATORS),
+            default="quadrature",
+            help="the filter's realised entropy (default quadrature, the project's default; "
+            "the paper: piecewise-linear, with --estimator piecewise-linear)",
         )
         p.add_argument(
             "--predictive-runs",

@@ -307,7 +307,7 @@ def run_one(
         log.uav_ne.append([float(pose.position_ned[0]), float(pose.position_ned[1])])
         log.target_ne.append([float(truth[0]), float(truth[1])])
         log.estimate_ne.append(pf.estimate()[0].tolist())
-        log.entropy.append(float(pf.entropy(spec.estimator)))
+        log.entropy.append(float(pf.entropy(spec.entropy)))
         log.detected.append(z is not None)
         log.in_footprint.append(bool(scenario.camera.in_footprint(pose, truth[None, :])[0]))
         log.u.append(float(u))

@@ -4,4 +4,4 @@ before any planner is built)."""
 MODES = ("fast", "faithful")
 TIE_BREAKS = ("none", "distance", "intercept", "mass")
 MIXTURES = ("float32", "exact")
-PLANNER_ESTIMATORS = ("piecewise-linear", "boers")
+PLANNER_ESTIMATORS = ("piecewise-linear", "boers", "quadrature")

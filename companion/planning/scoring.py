@@ -22,7 +22,9 @@ from typing import Any
 import numpy as np
 
 from companion.planning.candidates import poses_of
-from companion.planning.looks import LookBatch, looks_log_likelihood
+from companion.planning.column_entropy import column_entropies
+from companion.planning.column_likelihood import CameraColumns
+from companion.planning.looks import LookBatch, look_pose, looks_log_likelihood
 from companion.planning.mixture import log_mixture
 from companion.planning.pl_entropy import entropy_columns, triangulate
 from companion.planning.platform import Rollout
@@ -179,10 +181,40 @@ class StepColumns:
     x_prev: np.ndarray
     triangulation: Any
     log_post: np.ndarray
+    # for the batched quadrature: the stage columns the mixture is over (N, P), each column's
+    # stage (U,), its last look's log-likelihood (N, U), pose group (U,) and observation (U, d),
+    # the posed sensors of the groups' last looks, the motion model and the look interval
+    stage: np.ndarray | None = None
+    stage_id: np.ndarray | None = None
+    ll: np.ndarray | None = None
+    group: np.ndarray | None = None
+    z: np.ndarray | None = None
+    sensors: list | None = None
+    motion: Any = None
+    dt: float = 0.0
+    log_mix: np.ndarray | None = None
 
 
 def _pl_columns(step: StepColumns, logf: np.ndarray) -> np.ndarray:
     return entropy_columns(step.triangulation, logf)
+
+
+def quadrature_columns(step: StepColumns, logf: np.ndarray) -> np.ndarray:
+    """The default estimator (``tracking.entropy.GridQuadrature``) for every column, batched
+    (``planning.column_entropy``): eq. (13) with the likelihood evaluated where the quadrature
+    needs it, not only at the particles."""
+    likelihood = CameraColumns(step.sensors, step.group, step.z)
+    return column_entropies(
+        step.x_prev,
+        step.x,
+        step.stage,
+        step.stage_id,
+        step.ll,
+        step.motion,
+        step.dt,
+        likelihood,
+        step.log_mix,
+    )
 
 
 def boers_columns(step: StepColumns, logf: np.ndarray) -> np.ndarray:
@@ -203,7 +235,11 @@ def boers_columns(step: StepColumns, logf: np.ndarray) -> np.ndarray:
         return np.where(ok, m + np.log(z) - cross, np.nan)
 
 
-COLUMN_ESTIMATORS = {"piecewise-linear": _pl_columns, "boers": boers_columns}
+COLUMN_ESTIMATORS = {
+    "piecewise-linear": _pl_columns,
+    "boers": boers_columns,
+    "quadrature": quadrature_columns,
+}
 
 
 def _fast_steps(
@@ -259,10 +295,11 @@ def _fast_steps(
             if batch is not None:
                 z, seen = batch.draw(g, w, uniforms[k], normals[k])
                 first = (batch.summed(g, z, seen, 0, kl - 1), ~seen[:, : kl - 1].any(axis=1))
-                return first, (batch.summed(g, z, seen, kl - 1, kl), ~seen[:, kl - 1])
+                return first, (batch.summed(g, z, seen, kl - 1, kl), ~seen[:, kl - 1], z[:, -1])
             args = (sensor_model, looks, ci, k, kl, x_looks, w, uniforms[k], normals[k])
             first = looks_log_likelihood(*args, 0, kl - 1)[:2] if kl > 1 else None
-            return first, looks_log_likelihood(*args, kl - 1, kl)[:2]
+            ll_b, empty_b, z_b = looks_log_likelihood(*args, kl - 1, kl)
+            return first, (ll_b, empty_b, z_b[0])
 
         # the first K - 1 looks: the "stage" columns, the filter before the step's last look
         last, stage_parts = [], []
@@ -295,11 +332,11 @@ def _fast_steps(
             stage = np.hstack(stage_parts)
         log_mix = log_mixture(x, x_stage, stage, dt_look, motion, mixture, binned)  # (N, U)
         # the last look: the step's filtering columns and the entropy of eq. (13) at its end
-        new_cols, new_logf = [], []
+        new_cols, new_logf, col_sid, col_ll, col_group, col_z = [], [], [], [], [], []
         n_new = 0
         new_uid = np.empty(parents.shape, int)
         for g in range(len(rep)):
-            ll, empty, empty_a = last[g]
+            ll, empty, z_last, empty_a = last[g]
             fresh, keys = [], {}
             for s_i in range(s_n):
                 key = (int(stage_uid[g, s_i]), -1 if empty[s_i] else s_i)
@@ -313,9 +350,31 @@ def _fast_steps(
                 sid = stage_uid[g, fresh]
                 new_cols.append(stage[:, sid] + ll[fresh].T)
                 new_logf.append(ll[fresh].T + log_mix[:, sid])
+                col_sid.append(sid)
+                col_ll.append(ll[fresh].T)
+                col_group.append(np.full(len(fresh), g))
+                col_z.append(z_last[fresh])
             det[gid == g] |= ~(empty & empty_a)[None, :]
         cols = np.hstack(new_cols)
-        h = column_entropy(StepColumns(x, x_stage, tri, cols), np.hstack(new_logf))
+        step = StepColumns(x, x_stage, tri, cols)
+        if column_entropy is quadrature_columns:
+            sensors = [sensor_model.at(look_pose(looks, ci, k * kl + kl - 1)) for ci in rep]
+            step = StepColumns(
+                x,
+                x_stage,
+                tri,
+                cols,
+                stage,
+                np.concatenate(col_sid),
+                np.hstack(col_ll),
+                np.concatenate(col_group),
+                np.vstack(col_z),
+                sensors,
+                motion,
+                dt_look,
+                log_mix,
+            )
+        h = column_entropy(step, np.hstack(new_logf))
         ent[:, :, k] = h[new_uid[gid]]
         cols = cols - _col_max(cols)[None, :]  # scale: every use of a column is invariant
         uid = new_uid

@@ -222,3 +222,29 @@ def test_compiled_clutter_terms_equal_the_numpy_reference():
     looks._clutter_terms(*args, outs[1])
     assert np.abs(outs[0]).max() > 1.0
     np.testing.assert_allclose(outs[1], outs[0], rtol=1e-12, atol=1e-10)
+
+
+@pytest.mark.parametrize("k_looks", [1, 3])
+def test_fast_quadrature_agrees_with_faithful_quadrature(k_looks):
+    """The batched default estimator in the fast planner (``estimator="quadrature"``) and
+    Algorithm 1 with ``tracking.entropy.GridQuadrature`` estimate the same expected cost."""
+    pts = np.random.default_rng(2).normal([45.0, 0.0], [8.0, 8.0], (150, 2))
+    controls = np.array([[0.2] * 3, [0.0] * 3, [-0.2] * 3])
+    cfg = {"horizon_steps": 3, "n_c": 3, "n_u": 3, "frames_per_step": k_looks}
+    cfg["estimator"] = "quadrature"
+    faithful = RecedingHorizonPlanner(PLATFORM, MOTION, SENSOR, RhcConfig(mode="faithful", **cfg))
+    ev = faithful.evaluate(STATE, pts, np.zeros(150), controls, np.random.default_rng(3), 30)
+    m_ref, b_ref = cost_statistics(ev.costs)
+    fast = RecedingHorizonPlanner(PLATFORM, MOTION, SENSOR, RhcConfig(**cfg))
+    reps = np.array(
+        [
+            fast.evaluate(
+                STATE, pts, np.zeros(150), controls, np.random.default_rng(40 + r), 20
+            ).costs.mean(axis=1)
+            for r in range(10)
+        ]
+    )
+    assert np.all(np.isfinite(reps))
+    b_fast = 3.0 * reps.std(axis=0) / math.sqrt(len(reps) - 1)
+    assert np.all(np.abs(reps.mean(axis=0) - m_ref) <= b_fast + b_ref)
+    assert np.argmin(m_ref) == np.argmin(reps.mean(axis=0)) == 1

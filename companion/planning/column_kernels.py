@@ -1,0 +1,146 @@
+"""Compiled loops of the batched grid entropy (``planning.column_grid``).
+
+``regular_sums`` is ``column_grid``'s rule for the cells no cut crosses (a tensor Gauss-Legendre
+rule per cell on ``log f`` interpolated from the 3 x 3 nodes around), compiled with numba when
+the optional ``fast`` extra is installed; the numpy version in ``column_grid`` is the reference
+it is tested against. ``COMPILED`` says whether the compiled version exists. Pure array code.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+try:  # optional (the ``fast`` extra); column_grid falls back to its numpy loops
+    import numba
+except ImportError:  # pragma: no cover
+    numba = None
+
+COMPILED = numba is not None
+
+if numba is not None:
+
+    @numba.njit(cache=False, error_model="numpy")
+    def _patch(v, c, i, j, floor, out):  # pragma: no cover - compiled
+        n0, n1 = v.shape[1], v.shape[2]
+        for a in range(3):
+            ii = min(max(i + a - 1, 0), n0 - 1)
+            for b in range(3):
+                jj = min(max(j + b - 1, 0), n1 - 1)
+                x = v[c, ii, jj]
+                if not x >= floor:  # NaN and values below the floor
+                    x = floor
+                out[3 * a + b] = x
+
+    @numba.njit(cache=False, error_model="numpy")
+    def _at(p, lag, a, b):  # pragma: no cover - compiled
+        s = 0.0
+        for da in range(3):
+            la = lag[a, da]
+            for db in range(3):
+                s += la * lag[b, db] * p[3 * da + db]
+        return s
+
+    @numba.njit(cache=False, error_model="numpy")
+    def regular_sums(
+        lq, top, floor, regular, row, inside, ll_in, ll_out, vary, lag, wt, tail
+    ):  # pragma: no cover - compiled
+        """See ``column_grid._regular_sums`` (the numpy reference)."""
+        n_c, n0, n1 = lq.shape
+        r = lag.shape[0]
+        looks = inside.shape[0]
+        s0 = np.zeros(n_c)
+        s1 = np.zeros(n_c)
+        p = np.empty(9)
+        q = np.empty(9)
+        val = np.empty(r * r)
+        for c in range(n_c):
+            tc = row[c]
+            for i in range(n0):
+                for j in range(n1):
+                    if not regular[c, i, j]:
+                        continue
+                    _patch(lq, c, i, j, floor[c], p)
+                    for a in range(r):
+                        for b in range(r):
+                            val[a * r + b] = _at(p, lag, a, b)
+                    if tc >= 0:
+                        for k in range(looks):
+                            if inside[k, tc, i, j]:
+                                if vary[tc]:
+                                    _patch(ll_in[k], tc, i, j, -tail, q)
+                                    for a in range(r):
+                                        for b in range(r):
+                                            val[a * r + b] += _at(q, lag, a, b)
+                                else:
+                                    for m in range(r * r):
+                                        val[m] += ll_in[k, tc, i, j]
+                            else:
+                                for m in range(r * r):
+                                    val[m] += ll_out[k, tc]
+                    for m in range(r * r):
+                        rel = val[m] - top[c]
+                        if rel > -745.0:
+                            f = wt[m] * math.exp(rel)
+                            s0[c] += f
+                            s1[c] += f * rel
+        return s0, s1
+
+    @numba.njit(cache=False, error_model="numpy")
+    def _lag3(u, out):  # pragma: no cover - compiled
+        out[0] = u * (u - 1.0) / 2.0
+        out[1] = 1.0 - u * u
+        out[2] = u * (u + 1.0) / 2.0
+
+    @numba.njit(cache=False, error_model="numpy")
+    def cell_sums(
+        c, ii, jj, u, w0, w1, lq, floor, top, row, ll_in, ll_out, vary, ins, tail, s0, s1
+    ):  # pragma: no cover - compiled
+        """See ``column_grid._cell_sums`` (the numpy reference): per entry the points ``u``
+        (2, E, r) (cell units) with their weights ``w0``, ``w1`` (E, r), ``ins`` (L, E, r r)
+        each look's footprint's share there (touched columns)."""
+        r = u.shape[2]
+        looks = ll_out.shape[0]
+        p = np.empty(9)
+        q = np.empty(9)
+        la = np.empty(3)
+        lb = np.empty(3)
+        for e in range(len(c)):
+            ce, i, j = c[e], ii[e], jj[e]
+            tc = row[ce]
+            _patch(lq, ce, i, j, floor[ce], p)
+            for a in range(r):
+                _lag3(u[0, e, a], la)
+                for b in range(r):
+                    _lag3(u[1, e, b], lb)
+                    val = 0.0
+                    for da in range(3):
+                        for db in range(3):
+                            val += la[da] * lb[db] * p[3 * da + db]
+                    w = w0[e, a] * w1[e, b]
+                    share = 1.0
+                    out = -np.inf  # (one look: the sub-cell's part outside the footprint)
+                    if tc >= 0:
+                        for k in range(looks):
+                            lin = ll_in[k, tc, i, j]
+                            if vary[tc]:
+                                _patch(ll_in[k], tc, i, j, -tail, q)
+                                lin = 0.0
+                                for da in range(3):
+                                    for db in range(3):
+                                        lin += la[da] * lb[db] * q[3 * da + db]
+                            sk = ins[k, e, a * r + b]
+                            if looks == 1:
+                                share = sk
+                                out = val + ll_out[k, tc]
+                                val += lin
+                            elif sk >= 0.5:
+                                val += lin
+                            else:
+                                val += ll_out[k, tc]
+                    for rel, part in ((val - top[ce], share), (out - top[ce], 1.0 - share)):
+                        if part > 0.0 and rel > -745.0:
+                            f = w * part * math.exp(rel)
+                            s0[ce] += f
+                            s1[ce] += f * rel
