@@ -69,6 +69,10 @@ def test_a_bundled_name_loads_from_any_folder(tmp_path, monkeypatch):
         ),
         ({"planner": {"controller": "pid"}}, "key 'planner.controller'"),
         ({"planner": {"n_samples": 1}}, "key 'planner.n_samples'"),
+        ({"planner": {"estimator": "kde"}}, "key 'planner.estimator'"),
+        ({"planner": {"tie_break": "nearest"}}, "key 'planner.tie_break'"),
+        ({"planner": {"frames_per_step": -1}}, "key 'planner.frames_per_step'"),
+        ({"planner": {"predictive_runs": -2}}, "key 'planner.predictive_runs'"),
         ({"companion": {"telemetry_hz": 5.0}}, "key 'companion.telemetry_hz'"),
         ({"home": {"lat_deg": 95.0, "lon_deg": 0.0, "alt_m": 0.0}}, "key 'home.lat_deg'"),
         ({"world": {"roads": [{"points_m": [[0, 0]]}]}}, "world.roads[0].points_m"),
@@ -90,3 +94,16 @@ def test_file_name_prefixes_the_error(tmp_path):
     p.write_text("[tracker]\nparticles = 1\n")
     with pytest.raises(ConfigError, match=r"bad.toml: key 'tracker.particles'"):
         load_companion_config(p)
+
+
+@pytest.mark.parametrize(
+    ("raw", "looks"),
+    [
+        ({}, 10),  # the camera's default 10 Hz x the 1 s step: the frames the filter will get
+        ({"camera": {"rate_hz": 5.0}, "planner": {"dt_s": 0.5}}, 2),  # 2.5 rounds to 2
+        ({"camera": {"rate_hz": 1.0}, "planner": {"dt_s": 0.5}}, 1),  # at least one look
+        ({"planner": {"frames_per_step": 3}}, 3),  # said outright
+    ],
+)
+def test_planner_looks_per_step_follow_the_camera(raw, looks):
+    assert companion_config(raw).frames_per_step == looks
