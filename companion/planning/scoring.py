@@ -317,15 +317,8 @@ def _fast_steps(
             first, last_look = seen_by(g, ci, w)
             if kl > 1:
                 ll_a, empty_a = first
-                fresh, keys = [], {}  # same pose: same parent + nothing seen = same column
-                for s_i in range(s_n):
-                    key = (int(parents[g, s_i]), -1 if empty_a[s_i] else s_i)
-                    j = keys.get(key)
-                    if j is None:
-                        j = keys[key] = n_stage
-                        n_stage += 1
-                        fresh.append(s_i)
-                    stage_uid[g, s_i] = j
+                stage_uid[g], fresh = _unique_columns(parents[g], empty_a, n_stage)
+                n_stage += len(fresh)
                 stage_parts.append(plw[:, fresh] + ll_a[fresh].T)
             last.append((*last_look, empty_a))
         if kl > 1:
@@ -337,15 +330,8 @@ def _fast_steps(
         new_uid = np.empty(parents.shape, int)
         for g in range(len(rep)):
             ll, empty, z_last, empty_a = last[g]
-            fresh, keys = [], {}
-            for s_i in range(s_n):
-                key = (int(stage_uid[g, s_i]), -1 if empty[s_i] else s_i)
-                j = keys.get(key)
-                if j is None:
-                    j = keys[key] = n_new
-                    n_new += 1
-                    fresh.append(s_i)
-                new_uid[g, s_i] = j
+            new_uid[g], fresh = _unique_columns(stage_uid[g], empty, n_new)
+            n_new += len(fresh)
             if fresh:
                 sid = stage_uid[g, fresh]
                 new_cols.append(stage[:, sid] + ll[fresh].T)
@@ -381,6 +367,25 @@ def _fast_steps(
         parent_gid = gid
         x_prev = x
     return Evaluation(ent.sum(axis=2), ent, det)
+
+
+def _unique_columns(
+    parent: np.ndarray, empty: np.ndarray, first: int
+) -> tuple[np.ndarray, list[int]]:
+    """One pose group's samples as weight columns: the column id of each sample (S,), numbered
+    from ``first``, and the samples that start a new column. Samples with the same parent column
+    that saw nothing share one (same pose, same likelihood); every other sample has its own."""
+    ids = np.empty(len(parent), int)
+    fresh: list[int] = []
+    keys: dict[tuple[int, int], int] = {}
+    for s_i in range(len(parent)):
+        key = (int(parent[s_i]), -1 if empty[s_i] else s_i)
+        j = keys.get(key)
+        if j is None:
+            j = keys[key] = first + len(fresh)
+            fresh.append(s_i)
+        ids[s_i] = j
+    return ids, fresh
 
 
 def _col_max(a: np.ndarray) -> np.ndarray:
