@@ -321,12 +321,11 @@ def _cubature_columns(
     node = mi[pair]
     const, c_in, c_out = likelihood.constant(cols)
     lin = c_in[:, col]  # (L, E) the inside part at each entry
-    for g in np.unique(group[~const]):
-        mine = np.flatnonzero(~const & (group == g))
-        at = np.flatnonzero(np.isin(col, mine))
-        pts, where = np.unique(node[at], return_inverse=True)
-        li, c_out[:, mine] = likelihood.parts(int(g), nodes[pts], cols[mine])
-        lin[:, at] = li[:, where.reshape(-1), np.searchsorted(mine, col[at])]
+    vary = np.flatnonzero(~const)
+    if len(vary):  # where it varies: each (group, node) pair once
+        c_out[:, vary] = likelihood.outside(cols[vary])
+        at = np.flatnonzero(~const[col])
+        lin[:, at] = likelihood.parts_at(tg[gi], nodes[mi], pair[at], cols[col[at]])
     val = np.where(got[:, pair], lin, c_out[:, col]).sum(axis=0)
     val = np.where(np.isnan(val), -np.inf, val)
     l_out = c_out.sum(axis=0)

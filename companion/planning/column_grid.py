@@ -265,20 +265,22 @@ def _touched_values(cols, t, i0, big, h, wgt, val, likelihood) -> _Touched:
     crossed = edge_w[at] & inw & (wgt[t] > 0.0)
     const, c_in, ll_out = likelihood.constant(cols[t])
     ll_in = np.broadcast_to(c_in[:, :, None, None], inside.shape).copy()
-    for g in np.unique(gi[~const]):  # the inside part where it varies: per pose group
-        mine = np.flatnonzero((gi == g) & ~const)
-        cover = np.zeros((r0, r1), bool)
-        for m in mine:
-            a0, b0 = i0[t[m]] - lo[g]
-            cover[max(a0, 0) : max(a0 + n0, 0), max(b0, 0) : max(b0 + n1, 0)] = True
-        ca, cb = np.nonzero(need_w[g] & cover)
-        pts = np.stack([(lo[g, 0] + ca + 0.5) * h, (lo[g, 1] + cb + 0.5) * h], axis=1)
-        li, ll_out[:, mine] = likelihood.parts(int(ug[g]), pts, cols[t[mine]])
-        win = np.zeros((looks, len(mine), r0, r1))
-        win[:, :, ca, cb] = li.transpose(0, 2, 1)
-        ll_in[:, mine] = win[
-            :, np.arange(len(mine))[:, None, None], ra[mine][:, :, None], rb[mine][:, None, :]
-        ]
+    vary = np.flatnonzero(~const)
+    if len(vary):  # the inside part where it varies, at the nodes inside or by an edge (else 0)
+        ll_out[:, vary] = likelihood.outside(cols[t[vary]])
+        ll_in[:, vary] = 0.0
+        gv, rav, rbv = gi[vary], ra[vary], rb[vary]
+        m, a, b = np.nonzero(
+            need_w[gv[:, None, None], rav[:, :, None], rbv[:, None, :]] & inw[vary]
+        )
+        key = (gv[m] * r0 + rav[m, a]) * r1 + rbv[m, b]  # each window node once
+        mark = np.zeros(len(ug) * r0 * r1, np.int64)
+        mark[key] = 1
+        node = np.flatnonzero(mark)
+        pt = (np.cumsum(mark) - 1)[key]
+        wg, wa, wb = node // (r0 * r1), (node // r1) % r0, node % r1
+        pts = np.stack([(lo[wg, 0] + wa + 0.5) * h, (lo[wg, 1] + wb + 0.5) * h], axis=1)
+        ll_in[:, vary[m], a, b] = likelihood.parts_at(ug[wg], pts, pt, cols[t[vary[m]]])
     val[t] = np.where(inside, ll_in, ll_out[:, :, None, None]).sum(axis=0)
     return _Touched(t, inside, crossed, ll_in, ll_out, const, gi, ug, lo, ra, rb)
 

@@ -3,7 +3,9 @@
 ``regular_sums`` is ``column_grid``'s rule for the cells no cut crosses (a tensor Gauss-Legendre
 rule per cell on ``log f`` interpolated from the 3 x 3 nodes around), compiled with numba when
 the optional ``fast`` extra is installed; the numpy version in ``column_grid`` is the reference
-it is tested against. ``COMPILED`` says whether the compiled version exists. Pure array code.
+it is tested against; ``inside_linear`` and ``inside_share`` are ``column_likelihood``'s
+footprint tests (numpy references in ``CameraColumns``). ``COMPILED`` says whether the
+compiled versions exist. Pure array code.
 """
 
 from __future__ import annotations
@@ -144,3 +146,67 @@ if numba is not None:
                             f = w * part * math.exp(rel)
                             s0[ce] += f
                             s1[ce] += f * rel
+
+    @numba.njit(cache=False, error_model="numpy")
+    def inside_linear(
+        groups, points, rot, tr, pos, alive, k_cam, width, height, r2max
+    ):  # pragma: no cover - compiled
+        """See ``column_likelihood.CameraColumns.inside`` (the numpy reference): each look's
+        undistorted pinhole test and range, operation for operation."""
+        fx, fy, cx, cy = k_cam[0, 0], k_cam[1, 1], k_cam[0, 2], k_cam[1, 2]
+        looks = rot.shape[1]
+        out = np.zeros((looks, len(groups)), np.bool_)
+        for k in range(looks):
+            for m in range(len(groups)):
+                g = groups[m]
+                if not alive[g, k]:
+                    continue
+                n, e = points[m, 0], points[m, 1]
+                x = rot[g, k, 0, 0] * n + rot[g, k, 0, 1] * e + tr[g, k, 0]
+                y = rot[g, k, 1, 0] * n + rot[g, k, 1, 1] * e + tr[g, k, 1]
+                z = rot[g, k, 2, 0] * n + rot[g, k, 2, 1] * e + tr[g, k, 2]
+                u, v = fx * x, fy * y
+                dn, de = n - pos[g, k, 0], e - pos[g, k, 1]
+                out[k, m] = (
+                    z > 1e-9
+                    and u >= -(cx + 0.5) * z
+                    and u <= (width - 0.5 - cx) * z
+                    and v >= -(cy + 0.5) * z
+                    and v <= (height - 0.5 - cy) * z
+                    and dn * dn + de * de <= r2max
+                )
+        return out
+
+    @numba.njit(cache=False, error_model="numpy")
+    def inside_share(groups, points, normal, offset, half):  # pragma: no cover - compiled
+        """See ``column_likelihood.CameraColumns.inside_share`` (the numpy reference): per look
+        the product over the polygon's edges of the square's share on the inner side."""
+        looks, n_e = normal.shape[1], normal.shape[2]
+        out = np.ones((looks, len(groups)))
+        for m in range(len(groups)):
+            g = groups[m]
+            for k in range(looks):
+                prod = 1.0
+                for j in range(n_e):
+                    nx, ny = normal[g, k, j, 0], normal[g, k, j, 1]
+                    t = -(nx * points[m, 0] + ny * points[m, 1] - offset[g, k, j])
+                    a, b = half * abs(nx), half * abs(ny)
+                    if b > a:
+                        a, b = b, a
+                    if t == np.inf:
+                        f = 1.0
+                    elif t == -np.inf:
+                        f = 0.0
+                    elif b <= 1e-9 * a:
+                        f = min(max((t + a) / (2.0 * a), 0.0), 1.0)
+                    elif t <= -a + b:
+                        f = min(max(t + a + b, 0.0), 2.0 * b) ** 2 / (8.0 * a * b)
+                    elif t <= a - b:
+                        f = (t + a) / (2.0 * a)
+                    else:
+                        f = 1.0 - max(a + b - t, 0.0) ** 2 / (8.0 * a * b)
+                    if not f == f:  # NaN: as the reference's clip, then 1 - f
+                        f = 0.0
+                    prod *= 1.0 - min(max(f, 0.0), 1.0)
+                out[k, m] = prod
+        return out

@@ -15,12 +15,20 @@ share of a square inside one (``inside_share``), the bearings through ``predict`
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any, Protocol
 
 import numpy as np
 
+from companion.planning import column_kernels
 from companion.tracking.camera_sensor import Prediction
+
+BACKEND = "auto"  # the footprint tests: "numpy" (the reference), "compiled" or "auto"
+
+
+def _compiled() -> bool:
+    return BACKEND == "compiled" or (BACKEND == "auto" and column_kernels.COMPILED)
 
 
 class ColumnLikelihood(Protocol):
@@ -46,6 +54,17 @@ class ColumnLikelihood(Protocol):
     def parts(self, g: int, points: np.ndarray, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """The inside part ``(L, M, V)`` at ``points`` (as if inside) and the outside constants
         ``(L, V)`` of the columns ``cols`` (all of group ``g``)."""
+        ...
+
+    def parts_at(
+        self, groups: np.ndarray, points: np.ndarray, pt: np.ndarray, cols: np.ndarray
+    ) -> np.ndarray:
+        """(L, E) the inside part of column ``cols[e]`` at ``points[pt[e]]`` (M, 2), a point of
+        the column's pose group ``groups[pt[e]]`` (``parts`` for many groups at once)."""
+        ...
+
+    def outside(self, cols: np.ndarray) -> np.ndarray:
+        """(L, V) the outside constants of the columns ``cols`` (as ``parts`` gives them)."""
         ...
 
     def constant(self, cols: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -76,6 +95,7 @@ class CameraColumns:
             raise ValueError("every pose group needs as many looks, and z one row per look")
         self._bounds: tuple | None = None
         self._polys: list | None = None
+        self._quads: np.ndarray | None = None  # (G, L, 4, 2) when every footprint is level
         self._edges: tuple | None = None
         self._empty: np.ndarray | None = None
         s0 = self.looks[0][0]
@@ -88,6 +108,12 @@ class CameraColumns:
             for s in v
         )
         self._level = level and cam.dist.size == 0 and cam.K[0, 1] == 0.0
+        # the batched paths (one transform per look, all groups at once): the camera's fast
+        # in_footprint (undistorted pinhole) and, for parts, two-angle bearings without range
+        self._linear = one and cam.dist.size == 0 and cam.K[0, 1] == 0.0
+        self._bearings = self._plain and self._linear and s0.sensor.measurement == "bearing2"
+        self._transforms: tuple | None = None
+        self._outside: np.ndarray | None = None
         self._poses = np.array(
             [[[s.pose.position_ned[0], s.pose.position_ned[1], s.pose.yaw, s.pose.roll]
               for s in v] for v in self.looks]
@@ -96,6 +122,11 @@ class CameraColumns:
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
         if self._bounds is None:
             polys = self.polygons()
+            if self._quads is not None:  # every footprint a level quadrilateral: at once
+                pts = self._quads.reshape(len(self._quads), -1, 2)
+                pad = 1.0 + 1e-6 * np.max(np.abs(pts), axis=(1, 2))
+                self._bounds = (pts.min(axis=1) - pad[:, None], pts.max(axis=1) + pad[:, None])
+                return self._bounds
             lo = np.full((len(self.looks), 2), np.inf)
             hi = np.full((len(self.looks), 2), -np.inf)
             for g, v in enumerate(polys):
@@ -113,18 +144,24 @@ class CameraColumns:
         if self._polys is None:
             corners = self._level_corners() if self._level else None
             rmax = self.looks[0][0].sensor.camera.footprint_max_range_m
+            ok = np.zeros((len(self.looks), len(self.looks[0])), bool)
+            if corners is not None:  # (all looks at once; area: the shoelace sum, in order)
+                d2 = np.sum((corners - self._poses[:, :, None, :2]) ** 2, axis=3)
+                ok = np.all(np.isfinite(corners), axis=(2, 3)) & ~np.any(d2 > rmax * rmax, axis=2)
+                nxt = np.roll(corners, -1, axis=2)
+                t = corners[..., 0] * nxt[..., 1] - nxt[..., 0] * corners[..., 1]
+                area = 0.5 * (((t[..., 0] + t[..., 1]) + t[..., 2]) + t[..., 3])
+                corners = np.where((area < 0.0)[..., None, None], corners[:, :, ::-1], corners)
+                if np.all(ok):
+                    self._quads = corners
             out = []
             for g, v in enumerate(self.looks):
                 row = []
                 for k, s in enumerate(v):
-                    quad = None if corners is None else corners[g, k]
-                    c = s.pose.position_ned[:2]
-                    if (
-                        quad is None
-                        or not np.all(np.isfinite(quad))
-                        or np.any(np.sum((quad - c) ** 2, axis=1) > rmax * rmax)
-                    ):
-                        quad = s.sensor.camera.footprint(s.pose).polygon
+                    if ok[g, k]:
+                        row.append(corners[g, k])
+                        continue
+                    quad = s.sensor.camera.footprint(s.pose).polygon
                     area = 0.5 * np.sum(
                         quad[:, 0] * np.roll(quad[:, 1], -1) - np.roll(quad[:, 0], -1) * quad[:, 1]
                     )
@@ -138,28 +175,41 @@ class CameraColumns:
         the square on its inner side (the distribution of ``n . u`` over the square is
         trapezoidal), their product (exact where one edge crosses the square)."""
         if self._edges is None:  # every polygon's edges: inward unit normals, offsets (G, L, E)
-            polys = self.polygons()
-            e_n = max(len(p) for v in polys for p in v)
-            normal = np.zeros((len(polys), len(polys[0]), e_n, 2))
-            offset = np.full((len(polys), len(polys[0]), e_n), -np.inf)  # (padding: no edge)
-            for g, v in enumerate(polys):
-                for k, poly in enumerate(v):
-                    if len(poly) < 3:
-                        offset[g, k] = np.inf  # sees nothing
-                        continue
-                    edge = np.roll(poly, -1, axis=0) - poly
-                    length = np.hypot(edge[:, 0], edge[:, 1])
-                    ok = length > 0.0
-                    n = np.stack([-edge[:, 1], edge[:, 0]], axis=1)[ok] / length[ok, None]
-                    normal[g, k, : len(n)] = n
-                    offset[g, k, : len(n)] = np.sum(n * poly[ok], axis=1)
-            self._edges = (normal, offset)
+            self._edges = self._polygon_edges()
         normal, offset = self._edges
         groups = np.asarray(groups, int)
+        if _compiled():
+            pts = np.ascontiguousarray(points, float)
+            return column_kernels.inside_share(groups, pts, normal, offset, float(half))
         n = normal[groups]  # (M, L, E, 2)
         d = np.einsum("mlek,mk->mle", n, points) - offset[groups]
         share = _half_plane_share(d, half * np.abs(n[..., 0]), half * np.abs(n[..., 1]))
         return np.prod(share, axis=2).T
+
+    def _polygon_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        polys = self.polygons()
+        q = self._quads
+        if q is not None:  # level quadrilaterals: every look at once
+            edge = np.roll(q, -1, axis=2) - q
+            length = np.hypot(edge[..., 0], edge[..., 1])
+            if np.all(length > 0.0):
+                n = np.stack([-edge[..., 1], edge[..., 0]], axis=-1) / length[..., None]
+                return n, n[..., 0] * q[..., 0] + n[..., 1] * q[..., 1]
+        e_n = max(len(p) for v in polys for p in v)
+        normal = np.zeros((len(polys), len(polys[0]), e_n, 2))
+        offset = np.full((len(polys), len(polys[0]), e_n), -np.inf)  # (padding: no edge)
+        for g, v in enumerate(polys):
+            for k, poly in enumerate(v):
+                if len(poly) < 3:
+                    offset[g, k] = np.inf  # sees nothing
+                    continue
+                edge = np.roll(poly, -1, axis=0) - poly
+                length = np.hypot(edge[:, 0], edge[:, 1])
+                ok = length > 0.0
+                n = np.stack([-edge[:, 1], edge[:, 0]], axis=1)[ok] / length[ok, None]
+                normal[g, k, : len(n)] = n
+                offset[g, k, : len(n)] = np.sum(n * poly[ok], axis=1)
+        return normal, offset
 
     def _level_corners(self) -> np.ndarray:
         """(G, L, 4, 2) where the image corners' rays meet the ground (NaN for a ray at or above
@@ -181,11 +231,57 @@ class CameraColumns:
             t = np.where(down > 1e-9, s0.pose.altitude_m / down, np.nan)
         return np.stack([n + t * (cy * fwd - sy * rgt), e + t * (sy * fwd + cy * rgt)], axis=-1)
 
+    def transforms(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Per pose group and look the world-to-camera rotation (G, L, 3, 3), translation
+        (G, L, 3) (``x_cam = R x + t`` of a ground point) and the camera's position (G, L, 2)."""
+        if self._transforms is None:
+            shape = (len(self.looks), len(self.looks[0]))
+            rot, tr, pos = np.empty((*shape, 3, 3)), np.empty((*shape, 3)), np.empty((*shape, 2))
+            for g, v in enumerate(self.looks):
+                for k, s in enumerate(v):
+                    r, c = s.sensor.camera.world_to_camera(s.pose)
+                    rot[g, k], tr[g, k], pos[g, k] = r, -r @ c, s.pose.position_ned[:2]
+            self._transforms = (rot, tr, pos)
+        return self._transforms
+
+    def _camera_xyz(self, k: int, groups: np.ndarray, points: np.ndarray) -> tuple:
+        """Look ``k``'s camera coordinates of ground points, each point in its group's pose (as
+        ``CameraModel._ground_xyz``, operation for operation)."""
+        rot, tr, _ = self.transforms()
+        r, t = rot[groups, k], tr[groups, k]
+        n, e = points[:, 0], points[:, 1]
+        return tuple(r[:, i, 0] * n + r[:, i, 1] * e + t[:, i] for i in range(3))
+
     def inside(self, groups: np.ndarray, points: np.ndarray) -> np.ndarray:
         groups = np.asarray(groups, int)
         n_looks = len(self.looks[0])
         out = np.zeros((n_looks, len(points)), bool)
         if len(points) == 0:
+            return out
+        if self._linear:  # the camera's fast path for every group at once
+            cam = self.looks[0][0].sensor.camera
+            fx, fy, cx, cy = cam.K[0, 0], cam.K[1, 1], cam.K[0, 2], cam.K[1, 2]
+            rot, tr, pos = self.transforms()
+            alt = np.array([[s.pose.altitude_m > 0.0 for s in v] for v in self.looks])
+            if _compiled():
+                return column_kernels.inside_linear(
+                    groups, np.ascontiguousarray(points, float), rot, tr, pos, alt, cam.K,
+                    float(cam.width), float(cam.height), cam.footprint_max_range_m**2,
+                )  # fmt: skip
+            for k in range(n_looks):
+                x, y, z = self._camera_xyz(k, groups, points)
+                u, v = fx * x, fy * y
+                dn = points[:, 0] - pos[groups, k, 0]
+                de = points[:, 1] - pos[groups, k, 1]
+                out[k] = (
+                    (z > 1e-9)
+                    & (u >= -(cx + 0.5) * z)
+                    & (u <= (cam.width - 0.5 - cx) * z)
+                    & (v >= -(cy + 0.5) * z)
+                    & (v <= (cam.height - 0.5 - cy) * z)
+                    & (dn * dn + de * de <= cam.footprint_max_range_m**2)
+                    & alt[groups, k]
+                )
             return out
         order = np.argsort(groups, kind="stable")  # one footprint test per pose and look
         gs = groups[order]
@@ -214,6 +310,51 @@ class CameraColumns:
             outer = Prediction(np.zeros(1, bool), np.zeros((1, dim)), s.sensor.p_miss)
             ll_out[i] = s.log_likelihood_many(outer, z)[:, 0]
         return ll_in, ll_out
+
+    def outside(self, cols: np.ndarray) -> np.ndarray:
+        if self._outside is None:
+            out = np.empty((self.z.shape[1], len(self.z)))
+            for g in range(len(self.looks)) if not self._plain else ():
+                mine = np.flatnonzero(self.group == g)
+                out[:, mine] = self.parts(g, np.zeros((0, 2)), mine)[1]
+            for i in range(self.z.shape[1]) if self._plain else ():  # one sensor: all at once
+                s = self.looks[0][i]
+                outer = Prediction(
+                    np.zeros(1, bool), np.zeros((1, s.sensor.obs_dim)), s.sensor.p_miss
+                )
+                out[i] = s.log_likelihood_many(outer, self.z[:, i])[:, 0]
+            self._outside = out
+        return self._outside[:, np.asarray(cols, int)]
+
+    def parts_at(
+        self, groups: np.ndarray, points: np.ndarray, pt: np.ndarray, cols: np.ndarray
+    ) -> np.ndarray:
+        groups, pt, cols = (np.asarray(a, int).reshape(-1) for a in (groups, pt, cols))
+        out = np.empty((self.z.shape[1], len(pt)))
+        if not self._bearings:  # per pose group through ``parts``
+            for g in np.unique(groups[pt]):
+                at = np.flatnonzero(groups[pt] == g)
+                used, ui = np.unique(pt[at], return_inverse=True)
+                mine, ci = np.unique(cols[at], return_inverse=True)
+                out[:, at] = self.parts(int(g), points[used], mine)[0][:, ui.reshape(-1), ci]
+            return out
+        s = self.looks[0][0].sensor  # (log_likelihood_many's inside branch, per entry)
+        pfa = s.false_alarm_prob
+        with np.errstate(divide="ignore"):
+            log_pm = np.log(s.p_miss)
+            log_hit = np.log1p(-np.asarray(s.p_miss, float))
+            log_empty_in = log_pm + math.log1p(-pfa)
+        log_norm = 0.5 * s.obs_dim * math.log(2.0 * math.pi * s.sigma**2)
+        for k in range(self.z.shape[1]):
+            x, y, z = self._camera_xyz(k, groups, points)
+            zs = self.z[cols, k]
+            d0 = zs[:, 0] - np.arctan2(x, z)[pt]
+            d1 = zs[:, 1] - np.arctan2(y, z)[pt]
+            log_det = log_hit + (-0.5 * (d0 * d0 + d1 * d1) / s.sigma**2 - log_norm)
+            if pfa > 0.0:
+                log_det = np.logaddexp(log_det, log_pm + (math.log(pfa) + s.clutter_log_density))
+            out[k] = np.where(np.isnan(zs[:, 0]), log_empty_in, log_det)
+        return out
 
     def scale(self, cols: np.ndarray) -> np.ndarray:
         """A detection's bearing noise on the ground, at the altitude (the nadir case: slant

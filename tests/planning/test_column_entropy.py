@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.planning import column_grid, column_kernels
+from companion.planning import column_grid, column_kernels, column_likelihood
 from companion.planning.column_entropy import (
     boers_columns,
     column_entropies,
@@ -237,3 +237,33 @@ def test_same_columns_up_to_scale():
     a = rng.normal(0.0, 2.0, (50, 1))
     cols = np.hstack([a, a - 7.0, rng.normal(0.0, 2.0, (50, 1)), a + np.where(a < -40, 1, 0.0)])
     assert same_columns(cols).tolist() == [0, 0, 2, 0]
+
+
+def test_camera_columns_batched_paths_equal_per_group(planner_steps, monkeypatch):
+    """The footprint tests compiled and in numpy, and the all-groups ``parts_at`` / ``outside``
+    against ``parts`` per pose group."""
+    assert column_kernels.COMPILED
+    _, steps = planner_steps["tight"]
+    step = steps[3]
+    lik = CameraColumns(step.sensors, step.group, step.z)
+    rng = np.random.default_rng(4)
+    lo, hi = lik.bounds()
+    groups = rng.integers(0, len(step.sensors), 3000)
+    pts = lo[groups] + rng.random((3000, 2)) * (hi[groups] - lo[groups])
+    got = {}
+    for backend in ("numpy", "compiled"):
+        monkeypatch.setattr(column_likelihood, "BACKEND", backend)
+        got[backend] = (lik.inside(groups, pts), lik.inside_share(groups, pts, 0.7))
+    assert np.array_equal(got["numpy"][0], got["compiled"][0])
+    assert np.allclose(got["numpy"][1], got["compiled"][1], atol=1e-12, rtol=0.0)
+    for g in range(len(step.sensors)):
+        assert np.array_equal(got["numpy"][0][0, groups == g], step.sensors[g].predict(
+            pts[groups == g]).inside)  # fmt: skip
+    cols = rng.integers(0, len(step.group), 2000)
+    pt = np.array([rng.choice(np.flatnonzero(groups == step.group[u])) for u in cols])
+    ll = lik.parts_at(groups, pts, pt, cols)
+    out = lik.outside(cols)
+    for e in range(0, len(cols), 37):
+        ref_in, ref_out = lik.parts(int(step.group[cols[e]]), pts[pt[e]][None], cols[e : e + 1])
+        assert ll[:, e] == pytest.approx(ref_in[:, 0, 0], abs=1e-12)
+        assert out[:, e] == pytest.approx(ref_out[:, 0], abs=1e-12)
