@@ -248,15 +248,10 @@ def run_one(
                 pred_cost = float(ev.costs.mean())
                 pred_bound = float(3.0 * ev.costs.std() / math.sqrt(ev.costs.shape[1] - 1))
                 pred_samples = ev.costs[0].tolist()
-                runs = predictor.config.predictive_runs
-                if runs:  # the predictive spread, as the RHC's (``RhcConfig.predictive_runs``)
-                    pred_samples = [
-                        c
-                        for _ in range(runs)
-                        for c in predictor.evaluate(
-                            state, ps.positions, ps.log_weights, seq[None, :], plan_rng, 20
-                        ).costs[0]
-                    ]
+                if predictor.config.predictive_runs:  # the predictive spread, as the RHC's
+                    pred_samples = predictor.predictive_costs(
+                        state, ps.positions, ps.log_weights, seq, plan_rng
+                    ).tolist()
         if k in snapshot_steps:
             snap: dict[str, Any] = {
                 "step": k,

@@ -128,7 +128,7 @@ class LiveRun:
         import cv2
 
         cam = self.cfg.camera
-        fps = float(self.cfg.raw.get("camera", {}).get("rate_hz", 10.0) or 10.0)
+        fps = self.cfg.camera_rate_hz
         path = str(self.out / "overlay.mp4")
         self.video = cv2.VideoWriter(
             path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (cam.width, cam.height)

@@ -25,18 +25,18 @@ def candidate_controls(u_max: float, n_u: int, n_c: int, horizon_steps: int) -> 
     return np.repeat(seqs, n_c, axis=1)[:, :horizon_steps]
 
 
+def pose_at(rollout: Rollout, i: int, k: int) -> Pose:
+    """Camera pose of candidate ``i`` after step ``k`` of ``rollout``: level pitch, the bank of
+    the step's turn rate."""
+    return Pose(
+        np.array([rollout.north[i, k], rollout.east[i, k], -rollout.altitude_m]),
+        rollout.roll[i, k],
+        0.0,
+        rollout.yaw[i, k],
+    )
+
+
 def poses_of(rollout: Rollout) -> list[list[Pose]]:
-    """Camera poses (C x T) along a rollout: level pitch, the bank of the step's turn rate."""
+    """Camera poses (C x T) along a rollout (``pose_at`` of every candidate and step)."""
     c, t = rollout.north.shape
-    return [
-        [
-            Pose(
-                np.array([rollout.north[i, k], rollout.east[i, k], -rollout.altitude_m]),
-                rollout.roll[i, k],
-                0.0,
-                rollout.yaw[i, k],
-            )
-            for k in range(t)
-        ]
-        for i in range(c)
-    ]
+    return [[pose_at(rollout, i, k) for k in range(t)] for i in range(c)]

@@ -25,24 +25,13 @@ import math
 
 import numpy as np
 
-from camera.geometry import Pose
-
 try:  # the compiled clutter terms (the ``fast`` extra); the numpy loop below is the reference
     import numba
 except ImportError:  # pragma: no cover
     numba = None
+from companion.planning.candidates import pose_at
 from companion.planning.platform import Rollout
 from companion.tracking.camera_sensor import CameraSensor
-
-
-def look_pose(looks: Rollout, ci: int, m: int) -> Pose:
-    """Camera pose of candidate ``ci``'s look ``m`` (level pitch, the step's bank)."""
-    return Pose(
-        np.array([looks.north[ci, m], looks.east[ci, m], -looks.altitude_m]),
-        looks.roll[ci, m],
-        0.0,
-        looks.yaw[ci, m],
-    )
 
 
 def looks_log_likelihood(
@@ -70,7 +59,7 @@ def looks_log_likelihood(
     empty = np.ones(len(w), bool)
     zs = []
     for j in range(j0, j1):
-        sensor = sensor_model.at(look_pose(looks, ci, k * kl + j))
+        sensor = sensor_model.at(pose_at(looks, ci, k * kl + j))
         pred = sensor.predict(x_looks[j])
         z = sensor.sample_many(pred, w, uniforms[:, j], normals[:, j])
         ll = ll + sensor.log_likelihood_many(pred, z)

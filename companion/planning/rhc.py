@@ -75,6 +75,7 @@ from companion.planning.tie_break import (
     most_mass_in_reach,
     nearest_end,
     predicted_mean,
+    predicted_particles,
     soonest_in_view,
     tied_with_best,
 )
@@ -230,15 +231,7 @@ class RecedingHorizonPlanner:
                 best = self._break_tie(state, positions, log_weights, rollout, tied, rng)
         predictive = None
         if cfg.predictive_runs:
-            chosen = controls[best : best + 1]
-            predictive = np.concatenate(
-                [
-                    self.evaluate(state, positions, log_weights, chosen, rng, cfg.n_samples).costs[
-                        0
-                    ]
-                    for _ in range(cfg.predictive_runs)
-                ]
-            )
+            predictive = self.predictive_costs(state, positions, log_weights, controls[best], rng)
         return Plan(
             controls,
             best,
@@ -251,6 +244,24 @@ class RecedingHorizonPlanner:
             ev.costs,
             predictive,
         )
+
+    def predictive_costs(
+        self,
+        state: PlatformState,
+        positions: np.ndarray,
+        log_weights: np.ndarray,
+        sequence: np.ndarray,
+        rng: np.random.Generator,
+    ) -> np.ndarray:
+        """The costs (R N_s,) of ``sequence`` (T,) from ``predictive_runs`` = R evaluations, each
+        with its own particle propagation (``RhcConfig.predictive_runs``)."""
+        cfg = self.config
+        chosen = np.asarray(sequence, float)[None, :]
+        runs = [
+            self.evaluate(state, positions, log_weights, chosen, rng, cfg.n_samples).costs[0]
+            for _ in range(cfg.predictive_runs)
+        ]
+        return np.concatenate(runs)
 
     def predicted_mean(
         self, positions: np.ndarray, log_weights: np.ndarray, rng: np.random.Generator
@@ -275,9 +286,7 @@ class RecedingHorizonPlanner:
         if cfg.tie_break == "distance":
             return nearest_end(rollout, tied, self.predicted_mean(positions, log_weights, rng))
         if cfg.tie_break == "mass":
-            x = np.asarray(positions, float).reshape(-1, 2)
-            for _ in range(cfg.horizon_steps):
-                x = self.motion.sample(x, cfg.dt_s, rng)
+            x = predicted_particles(self.motion, positions, cfg.dt_s, cfg.horizon_steps, rng)
             return most_mass_in_reach(
                 rollout,
                 tied,

@@ -21,10 +21,10 @@ from typing import Any
 
 import numpy as np
 
-from companion.planning.candidates import poses_of
+from companion.planning.candidates import pose_at, poses_of
 from companion.planning.column_entropy import column_entropies
 from companion.planning.column_likelihood import CameraColumns
-from companion.planning.looks import LookBatch, look_pose, looks_log_likelihood
+from companion.planning.looks import LookBatch, looks_log_likelihood
 from companion.planning.mixture import log_mixture
 from companion.planning.pl_entropy import entropy_columns, triangulate
 from companion.planning.platform import Rollout
@@ -344,7 +344,7 @@ def _fast_steps(
         cols = np.hstack(new_cols)
         step = StepColumns(x, x_stage, tri, cols)
         if column_entropy is quadrature_columns:
-            sensors = [sensor_model.at(look_pose(looks, ci, k * kl + kl - 1)) for ci in rep]
+            sensors = [sensor_model.at(pose_at(looks, ci, k * kl + kl - 1)) for ci in rep]
             step = StepColumns(
                 x,
                 x_stage,

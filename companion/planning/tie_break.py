@@ -44,10 +44,18 @@ def predicted_mean(
     rng: np.random.Generator,
 ) -> np.ndarray:
     """The filter mean predicted ``steps`` steps of ``dt`` ahead (no observations)."""
+    x = predicted_particles(motion, positions, dt, steps, rng)
+    return np.exp(normalize_log_weights(np.asarray(log_weights, float))) @ x
+
+
+def predicted_particles(
+    motion: Any, positions: np.ndarray, dt: float, steps: int, rng: np.random.Generator
+) -> np.ndarray:
+    """The particles (N, 2) predicted ``steps`` steps of ``dt`` ahead (no observations)."""
     x = np.asarray(positions, float).reshape(-1, 2)
     for _ in range(steps):
         x = motion.sample(x, dt, rng)
-    return np.exp(normalize_log_weights(np.asarray(log_weights, float))) @ x
+    return x
 
 
 def _end_points(rollout: Rollout, ti: np.ndarray) -> np.ndarray:
