@@ -334,12 +334,14 @@ def _fast_steps(
             n_new += len(fresh)
             if fresh:
                 sid = stage_uid[g, fresh]
-                new_cols.append(stage[:, sid] + ll[fresh].T)
-                new_logf.append(ll[fresh].T + log_mix[:, sid])
-                col_sid.append(sid)
-                col_ll.append(ll[fresh].T)
-                col_group.append(np.full(len(fresh), g))
-                col_z.append(z_last[fresh])
+                ll_fresh = ll[fresh].T
+                new_cols.append(stage[:, sid] + ll_fresh)
+                new_logf.append(ll_fresh + log_mix[:, sid])
+                if column_entropy is quadrature_columns:  # what only the quadrature reads
+                    col_sid.append(sid)
+                    col_ll.append(ll_fresh)
+                    col_group.append(np.full(len(fresh), g))
+                    col_z.append(z_last[fresh])
             det[gid == g] |= ~(empty & empty_a)[None, :]
         cols = np.hstack(new_cols)
         step = StepColumns(x, x_stage, tri, cols)
