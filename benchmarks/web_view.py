@@ -12,12 +12,16 @@ Also measured while the view is open: the page's Server-Sent Event updates per s
 page's ``window.viewStats``). With ``--screenshot PATH`` the browser saves the view once (a
 256-colour PNG: the README's picture).
 
+Also per window: the CPU cores used by the browser (chromedriver and all it started), the
+companion (with its planner process) and the simulator, from /proc: where the cores go.
+
 Usage: ``benchmarks/web_view.py --json out/bench/web_view.json [--duration 180] [--window 15]
-[--settle 2] [--nice 0] [--screenshot docs/images/web.png]``. Prints and writes JSON:
-``{"open": {"frames", "frame_to_update_ms_p50", "frame_to_update_ms_p95"}, "closed": {...},
-"p95_rise_ms", "p50_rise_ms", "view_updates_per_s", "windows", "demo": {summary figures},
-"load_before", "load_after", "browser_nice"}``. ``--nice 19`` runs the browser at the lowest CPU
-priority, a stand-in for the operator's own computer, where a real view is opened.
+[--settle 2] [--nice 0] [--scenario PATH] [--screenshot docs/images/web.png]``. Prints and
+writes JSON: ``{"open": {"frames", "frame_to_update_ms_p50", "frame_to_update_ms_p95"},
+"closed": {...}, "p95_rise_ms", "p50_rise_ms", "view_updates_per_s", "cpu_cores_open",
+"cpu_cores_closed", "windows", "demo": {summary figures}, "load_before", "load_after",
+"browser_nice", "scenario"}``. ``--nice 19`` runs the browser at the lowest CPU priority, a
+stand-in for the operator's own computer, where a real view is opened.
 """
 
 from __future__ import annotations
@@ -69,6 +73,53 @@ def small_png(path: Path) -> None:
     small.save(path, optimize=True)
 
 
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def processes() -> dict[int, tuple[int, str, float]]:
+    """pid -> (parent pid, command line, CPU seconds used so far, user + system)."""
+    out = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            cmd = (stat.parent / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        out[int(stat.parent.name)] = (
+            int(fields[1]),
+            cmd,
+            (int(fields[11]) + int(fields[12])) / CLK_TCK,
+        )
+    return out
+
+
+def descendants(procs: dict[int, tuple[int, str, float]], root: int) -> set[int]:
+    """``root`` and every process below it."""
+    tree, grew = {root}, True
+    while grew:
+        more = {pid for pid, (ppid, _, _) in procs.items() if ppid in tree} - tree
+        tree |= more
+        grew = bool(more)
+    return tree
+
+
+def cpu_now(demo_pid: int, browser_pid: int) -> dict[str, float]:
+    """CPU seconds used so far by the demo's processes (the companion with its planner
+    process, the simulator) and by the browser (chromedriver and everything it started):
+    where the cores go while the view is open."""
+    procs = processes()
+    demo, browser = descendants(procs, demo_pid), descendants(procs, browser_pid)
+    sums = dict.fromkeys(("browser", "companion", "sim"), 0.0)
+    for pid, (_, cmd, cpu) in procs.items():
+        if pid in browser:
+            sums["browser"] += cpu
+        elif pid in demo and "flightsim" in cmd:
+            sums["sim"] += cpu
+        elif pid in demo and pid != demo_pid:
+            sums["companion"] += cpu
+    return sums
+
+
 def updates(browser: HeadlessChromium) -> int:
     return int(browser.js("(window.viewStats || {}).updates || 0"))
 
@@ -77,7 +128,8 @@ def alternate(
     proc: subprocess.Popen, url: str, browser: HeadlessChromium, window_s: float, shot: Path | None
 ) -> tuple[list[tuple[float, float, bool]], list[float]]:
     """Open and leave the view in turn until the demo ends: the windows' sim-time spans (start,
-    end, open?) and the page's update rates of the open windows."""
+    end, open?, {process group: CPU cores used}) and the page's update rates of the open
+    windows."""
     windows, rates = [], []
     is_open, k = False, 0
     start = sim_time(url)
@@ -87,7 +139,7 @@ def alternate(
             browser.open(url)
         else:
             browser.open("about:blank")
-        wall0 = time.monotonic()
+        wall0, cpu0 = time.monotonic(), cpu_now(proc.pid, browser.pid)
         u0 = None
         while proc.poll() is None and time.monotonic() - wall0 < window_s:
             time.sleep(0.5)
@@ -100,7 +152,9 @@ def alternate(
         end = sim_time(url)
         if end is None:
             break
-        windows.append((start, end, is_open))
+        wall, cpu1 = time.monotonic() - wall0, cpu_now(proc.pid, browser.pid)
+        cores = {k: round((cpu1[k] - cpu0[k]) / wall, 3) for k in cpu1}
+        windows.append((start, end, is_open, cores))
         start, k = end, k + 1
     return windows, rates
 
@@ -118,9 +172,15 @@ def split_frames(
             continue
         if rec.get("kind") == "frame" and rec.get("frame_to_update_ms") is not None:
             frames.append((rec["time_s"], rec["frame_to_update_ms"]))
-    for t0, t1, is_open in windows:
+    for t0, t1, is_open, _ in windows:
         out[is_open] += [ms for t, ms in frames if t0 + settle_s <= t < t1]
     return out
+
+
+def mean_cores(windows: list, is_open: bool) -> dict[str, float]:
+    """Mean CPU cores used by each process group over the open (or closed) windows."""
+    rows = [w[3] for w in windows if w[2] is is_open]
+    return {k: round(float(np.mean([r[k] for r in rows])), 3) for k in rows[0]} if rows else {}
 
 
 def stats(ms: list[float]) -> dict[str, float | int | None]:
@@ -140,6 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--window", type=float, default=15.0, help="seconds open, then closed, ...")
     p.add_argument("--settle", type=float, default=2.0, help="seconds left out after a switch")
     p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--scenario", type=Path, help="the demo's scenario (default: the demo's own)")
     p.add_argument("--nice", type=int, default=0, help="the browser's CPU priority (0-19)")
     p.add_argument("--screenshot", type=Path, help="save the view here once (PNG)")
     args = p.parse_args(argv)
@@ -148,6 +209,8 @@ def main(argv: list[str] | None = None) -> int:
         out = Path(tmp) / "demo"
         cmd = [sys.executable, "-m", "companion.demo", "--out", str(out)]
         cmd += ["--duration", str(args.duration), "--seed", str(args.seed), "--web-port", "0"]
+        if args.scenario is not None:
+            cmd += ["--scenario", str(args.scenario)]
         log_path = Path(tmp) / "demo.log"
         browser = None
         with log_path.open("w") as log:
@@ -187,12 +250,15 @@ def main(argv: list[str] | None = None) -> int:
         "window_s": args.window,
         "settle_s": args.settle,
         "browser_nice": args.nice,
+        "scenario": str(args.scenario) if args.scenario else None,
         "open": opened,
         "closed": closed,
         "p95_rise_ms": rise("frame_to_update_ms_p95"),
         "p50_rise_ms": rise("frame_to_update_ms_p50"),
         "view_updates_per_s": float(np.median(rates)) if rates else None,
         "view_updates_per_s_min": float(np.min(rates)) if rates else None,
+        "cpu_cores_open": mean_cores(windows, True),
+        "cpu_cores_closed": mean_cores(windows, False),
         "windows": windows,
         "demo": {
             k: demo.get(k)
@@ -211,7 +277,16 @@ def main(argv: list[str] | None = None) -> int:
     report_json(
         result,
         args.json,
-        ("open", "closed", "p95_rise_ms", "p50_rise_ms", "view_updates_per_s", "load_after"),
+        (
+            "open",
+            "closed",
+            "p95_rise_ms",
+            "p50_rise_ms",
+            "view_updates_per_s",
+            "cpu_cores_open",
+            "cpu_cores_closed",
+            "load_after",
+        ),
     )
     return 0
 

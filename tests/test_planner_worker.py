@@ -108,3 +108,21 @@ def test_a_killed_planner_process_is_restarted_and_plans_again():
         assert res.time_s == 3.0
     finally:
         worker.close()
+
+
+def _nice_of(pid: int) -> int:
+    return int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[16])
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_the_planner_process_runs_at_the_configured_lower_priority():
+    import dataclasses
+
+    cfg = dataclasses.replace(CFG, planner={**CFG.planner, "worker_nice": 7})
+    worker = PlannerWorker(cfg, build_motion(cfg), build_sensor(cfg), np.random.default_rng(1))
+    try:
+        assert worker.submit(_request(1.0))
+        assert len(_wait(worker, 1)) == 1  # it plans, and by now it has lowered itself
+        assert _nice_of(worker.pid) == _nice_of(os.getpid()) + 7
+    finally:
+        worker.close()

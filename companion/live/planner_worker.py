@@ -84,11 +84,16 @@ class PlanController:
         return PlanResult(req.time_s, seq, req.state.speed_mps, ms, summary, path)
 
 
-def _serve_plans(controller: PlanController, requests: Any, results: Any, parent: int) -> None:
+def _serve_plans(
+    controller: PlanController, requests: Any, results: Any, parent: int, nice: int = 0
+) -> None:
     """The planner process: answer requests until told to stop (None) or the parent is gone.
-    Signals meant for the companion (Ctrl-C to the terminal's group, SIGUSR1) are ignored here."""
+    Signals meant for the companion (Ctrl-C to the terminal's group, SIGUSR1) are ignored here.
+    ``nice`` lowers this process's CPU priority, so a busy machine serves frames first."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGUSR1, signal.SIG_IGN)
+    if nice > 0 and hasattr(os, "nice"):
+        os.nice(nice)
     while os.getppid() == parent:
         try:
             req = requests.get(timeout=0.5)
@@ -115,13 +120,14 @@ class PlannerWorker:
         self.failures = 0
         self.restarts = 0
         self._ctx = ctx
+        self.nice = int(cfg.planner["worker_nice"])
         self._controller = PlanController(cfg, motion, sensor, rng)
         self._proc = self._start()
 
     def _start(self) -> Any:
         proc = self._ctx.Process(
             target=_serve_plans,
-            args=(self._controller, self._in, self._out, os.getpid()),
+            args=(self._controller, self._in, self._out, os.getpid(), self.nice),
             name="infotrack-planner",
             daemon=True,
         )

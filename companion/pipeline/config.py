@@ -113,6 +113,15 @@ PLANNER_FIELDS = (
         "propagation) whose costs give the calibration's predictive spread",
     ),
     Field(
+        "worker_nice",
+        int,
+        5,
+        lo=0,
+        hi=19,
+        doc="CPU priority the planner process lowers itself by (Unix nice): under contention "
+        "the frame path goes first and the plan, due once a control period, takes the rest",
+    ),
+    Field(
         "estimator",
         str,
         "boers",

@@ -38,7 +38,7 @@ class HeadlessChromium:
         from selenium import webdriver
         from selenium.webdriver.chrome.service import Service
 
-        self._profile = tempfile.mkdtemp(prefix="infotrack-chromium-")
+        self.profile = tempfile.mkdtemp(prefix="infotrack-chromium-")
         opts = webdriver.ChromeOptions()
         opts.binary_location = found[0]
         for arg in (
@@ -51,7 +51,7 @@ class HeadlessChromium:
             "--disable-component-update",
             "--disable-sync",
             "--disable-dev-shm-usage",
-            f"--user-data-dir={self._profile}",
+            f"--user-data-dir={self.profile}",
             f"--window-size={width},{height}",
             f"--proxy-server={NO_NETWORK_PROXY}",
         ):
@@ -60,6 +60,11 @@ class HeadlessChromium:
         service = Service(found[1], popen_kw=popen_kw)
         self.driver: Any = webdriver.Chrome(service=service, options=opts)
         self.driver.set_page_load_timeout(30)
+
+    @property
+    def pid(self) -> int:
+        """The chromedriver process: the browser's processes all descend from it."""
+        return int(self.driver.service.process.pid)
 
     def open(self, url: str) -> None:
         self.driver.get(url)
@@ -86,4 +91,4 @@ class HeadlessChromium:
         try:
             self.driver.quit()
         finally:
-            shutil.rmtree(self._profile, ignore_errors=True)
+            shutil.rmtree(self.profile, ignore_errors=True)
