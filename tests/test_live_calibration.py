@@ -110,3 +110,10 @@ def test_a_real_plan_summary_feeds_the_block(tmp_path):
 def test_plot_calibration_draws_nothing_without_rows(tmp_path):
     plot_calibration(tmp_path / "none.png", [])
     assert not (tmp_path / "none.png").exists()
+
+
+def test_plans_a_deadline_cut_short_of_the_horizon_are_left_out():
+    short = {**plan_row(101.2, [5.0, 6.0, 7.0]), "evaluated": {"horizon_steps_skipped": 1}}
+    full = {**plan_row(104.0, [20.0, 21.0, 22.0]), "evaluated": {"horizon_steps_skipped": 0}}
+    s = live_series(track_rows(), [plan_row(100.0, [36.0, 37.0, 38.0]), short, full], 1.0, 2)
+    assert s.time_s.tolist() == [100.0, 104.0]  # costs over one step are not the horizon's

@@ -1,6 +1,7 @@
 """The planner process of `companion run`: same plans as in process, skips while busy, counts a
 failure and keeps serving, stops by its own PID."""
 
+import dataclasses
 import math
 import os
 import time
@@ -46,10 +47,12 @@ def _gone(pid: int) -> bool:
 
 
 def test_planner_process_plans_as_in_process_and_stops_by_pid():
-    motion, sensor = build_motion(CFG), build_sensor(CFG)
-    reference = PlanController(CFG, motion, sensor, np.random.default_rng(9))
+    # no deadline within reach: a plan cut short by a busy machine would differ (anytime)
+    cfg = dataclasses.replace(CFG, planner={**CFG.planner, "deadline_ms": 600000.0})
+    motion, sensor = build_motion(cfg), build_sensor(cfg)
+    reference = PlanController(cfg, motion, sensor, np.random.default_rng(9))
     expected = [reference(_request(1.0)), reference(_request(2.0))]
-    worker = PlannerWorker(CFG, motion, sensor, np.random.default_rng(9))
+    worker = PlannerWorker(cfg, motion, sensor, np.random.default_rng(9))
     pid = worker.pid
     try:
         assert worker.submit(_request(1.0))
@@ -116,8 +119,6 @@ def _nice_of(pid: int) -> int:
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
 def test_the_planner_process_runs_at_the_configured_lower_priority():
-    import dataclasses
-
     cfg = dataclasses.replace(CFG, planner={**CFG.planner, "worker_nice": 7})
     worker = PlannerWorker(cfg, build_motion(cfg), build_sensor(cfg), np.random.default_rng(1))
     try:
@@ -126,3 +127,29 @@ def test_the_planner_process_runs_at_the_configured_lower_priority():
         assert _nice_of(worker.pid) == _nice_of(os.getpid()) + 7
     finally:
         worker.close()
+
+
+def test_the_warm_up_plan_leaves_the_controllers_plans_as_they_were():
+    cfg = dataclasses.replace(CFG, planner={**CFG.planner, "deadline_ms": 600_000})
+    motion, sensor = build_motion(cfg), build_sensor(cfg)
+    cold = PlanController(cfg, motion, sensor, np.random.default_rng(4))
+    warm = PlanController(cfg, motion, sensor, np.random.default_rng(4))
+    assert warm.warm_up(STATE, 200) > 0.0
+    a, b = cold(_request(1.0)), warm(_request(1.0))
+    assert np.array_equal(a.sequence, b.sequence)
+    assert np.array_equal(a.summary["cost_mean"], b.summary["cost_mean"], equal_nan=True)
+
+
+def test_the_companion_does_not_import_the_planning_stack():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, companion.live.run; "
+        "print(sorted(m for m in sys.modules if m == 'numba' or m == 'companion.planning.rhc'))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=ROOT
+    )
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"

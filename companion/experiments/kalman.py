@@ -94,6 +94,25 @@ def kf_steady_entropy(cfg: KalmanConfig) -> float:
     return cfg.dim * 0.5 * math.log(2.0 * math.pi * math.e * p)
 
 
+def kf_random_walk(
+    z: np.ndarray, m0: np.ndarray, p0: float, q: float, r: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The exact filter of ``x_k = x_{k-1} + N(0, q I)``, ``z_k = x_k + N(0, r I)`` from the prior
+    ``N(m0, p0 I)``: posterior means ``(T, d)`` and per-axis variances ``(T,)`` after each of the
+    ``T`` rows of ``z`` (the reference a particle filter of this model is measured against)."""
+    zs = np.asarray(z, float)
+    m = np.asarray(m0, float).copy()
+    p = float(p0)
+    means, variances = np.empty_like(zs), np.empty(len(zs))
+    for k, zk in enumerate(zs):
+        p_pred = p + q
+        gain = p_pred / (p_pred + r)
+        m = m + gain * (zk - m)
+        p = (1.0 - gain) * p_pred
+        means[k], variances[k] = m, p
+    return means, variances
+
+
 def kalman_trial(cfg: KalmanConfig, n: int, trial: int) -> tuple[np.ndarray, float]:
     """PF entropies ``(steps,)`` of one trial with ``n`` particles, and the mean ms per estimate."""
     truth_rng = np.random.default_rng([cfg.seed, trial, 0])
@@ -105,7 +124,11 @@ def kalman_trial(cfg: KalmanConfig, n: int, trial: int) -> tuple[np.ndarray, flo
     sd_prior = math.sqrt(cfg.prior_var)
     x = sd_prior * truth_rng.standard_normal(d)
     pf = ParticleFilter.from_prior(
-        motion, sd_prior * rng.standard_normal((n, d)), rng, EssPolicy(cfg.resample_ess)
+        motion,
+        sd_prior * rng.standard_normal((n, d)),
+        rng,
+        EssPolicy(cfg.resample_ess),
+        reference_arithmetic=True,  # seeded runs bit for bit as published
     )
     h = np.empty(cfg.steps)
     spent = 0.0

@@ -180,7 +180,9 @@ def run_one(
         )
     except ValueError as exc:
         raise UserError(str(exc)) from None
-    pf = ParticleFilter.from_prior(motion, prior, np.random.default_rng(pf_ss))
+    pf = ParticleFilter.from_prior(
+        motion, prior, np.random.default_rng(pf_ss), reference_arithmetic=True
+    )  # seeded runs bit for bit as published
     plan_rng = np.random.default_rng(plan_ss)
     platform = CoordinatedTurn(U_MAX)
     planner = None

@@ -1,7 +1,10 @@
 """The planner of `companion run` in its own process, so frames never wait for a plan.
 
 ``PlanController`` is the control law of ``[planner]`` (RHC or proportional); ``PlannerWorker``
-runs it in a spawned child process and answers one request at a time.
+runs it in a spawned child process and answers one request at a time. The child builds the
+controller itself (the companion never imports the planning stack and its numba kernels, a
+second or more of start-up) and plans once on a made-up cloud before serving, so that the
+kernels' compilation is not paid by the first real plan.
 """
 
 from __future__ import annotations
@@ -20,7 +23,6 @@ import numpy as np
 from companion.pipeline.config import CompanionConfig
 from companion.planning.platform import CoordinatedTurn, PlatformState
 from companion.planning.proportional import ProportionalController
-from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
 from companion.tracking.camera_sensor import CameraSensor
 
 log = logging.getLogger(__name__)
@@ -44,6 +46,22 @@ class PlanResult:
     path_ne: list
 
 
+class PlanDeadline:
+    """The ``stop()`` an anytime plan asks between units of work: True once the next unit, if it
+    took as long as the last one, would end after ``end_s`` (on ``clock``), so the plan stops
+    short of its deadline rather than one unit past it."""
+
+    def __init__(self, end_s: float, clock=time.perf_counter) -> None:
+        self.end_s = end_s
+        self.clock = clock
+        self._last = clock()
+
+    def __call__(self) -> bool:
+        now = self.clock()
+        unit, self._last = now - self._last, now
+        return now + unit >= self.end_s
+
+
 class PlanController:
     """The control law of ``[planner]`` (RHC or proportional) with its own generator: what the
     planner process runs for each request."""
@@ -54,6 +72,8 @@ class PlanController:
         self.rng = rng
         self.planner = None
         if p["controller"] == "rhc":
+            from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
+
             rhc = RhcConfig(
                 n_u=p["n_u"],
                 n_c=p["n_c"],
@@ -68,32 +88,55 @@ class PlanController:
             )
             self.planner = RecedingHorizonPlanner(self.platform, motion, sensor, rhc)
         self.prop = ProportionalController(p["gain_per_s"], p["u_max_rad_s"])
+        self.deadline_s = cfg.plan_deadline_s
 
     def __call__(self, req: PlanRequest) -> PlanResult:
         t0 = time.perf_counter()
         if self.planner is not None:
-            plan = self.planner.plan(req.state, req.positions, req.log_weights, self.rng)
+            stop = PlanDeadline(t0 + self.deadline_s)  # an anytime plan: the best found by then
+            plan = self.planner.plan(req.state, req.positions, req.log_weights, self.rng, stop)
             path = np.stack(
                 [plan.rollout.north[plan.best], plan.rollout.east[plan.best]], axis=1
             ).tolist()
             seq, summary = np.asarray(plan.sequence, float), plan.summary()
+            summary["evaluated"]["deadline_ms"] = 1e3 * self.deadline_s
         else:
             u = self.prop.control_from_particles(req.state, req.positions, req.log_weights)
             seq, summary, path = np.array([u]), {"sequence": [u]}, []
         ms = (time.perf_counter() - t0) * 1e3
         return PlanResult(req.time_s, seq, req.state.speed_mps, ms, summary, path)
 
+    def warm_up(self, state: PlatformState, n: int) -> float:
+        """Plan once, without a deadline, on a made-up cloud of ``n`` particles ahead of
+        ``state`` with a generator of its own (this controller's stays as it was), so that the
+        planner's numba kernels are compiled before the first real plan; the seconds it took."""
+        if self.planner is None:
+            return 0.0
+        t0 = time.perf_counter()
+        rng = np.random.default_rng(0)
+        ahead = np.array([state.north_m, state.east_m]) + 100.0 * np.array(
+            [np.cos(state.yaw), np.sin(state.yaw)]
+        )
+        positions = rng.normal(ahead, 30.0, (n, 2))
+        self.planner.plan(state, positions, np.zeros(n), rng)
+        return time.perf_counter() - t0
 
-def _serve_plans(
-    controller: PlanController, requests: Any, results: Any, parent: int, nice: int = 0
-) -> None:
-    """The planner process: answer requests until told to stop (None) or the parent is gone.
-    Signals meant for the companion (Ctrl-C to the terminal's group, SIGUSR1) are ignored here.
-    ``nice`` lowers this process's CPU priority, so a busy machine serves frames first."""
+
+def _serve_plans(parts: tuple, requests: Any, results: Any, parent: int, nice: int = 0) -> None:
+    """The planner process: build the controller from ``parts`` (its constructor's arguments),
+    warm it up, then answer requests until told to stop (None) or the parent is gone. Signals
+    meant for the companion (Ctrl-C to the terminal's group, SIGUSR1) are ignored here. ``nice``
+    lowers this process's CPU priority, so a busy machine serves frames first."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGUSR1, signal.SIG_IGN)
     if nice > 0 and hasattr(os, "nice"):
         os.nice(nice)
+    controller = PlanController(*parts)
+    cfg = parts[0]
+    try:
+        controller.warm_up(PlatformState(0.0, 0.0, 0.0), cfg.tracker["plan_particles"])
+    except Exception as exc:  # the real plans will fail the same way, counted
+        log.warning("planner warm-up failed: %s: %s", type(exc).__name__, exc)
     while os.getppid() == parent:
         try:
             req = requests.get(timeout=0.5)
@@ -121,13 +164,13 @@ class PlannerWorker:
         self.restarts = 0
         self._ctx = ctx
         self.nice = int(cfg.planner["worker_nice"])
-        self._controller = PlanController(cfg, motion, sensor, rng)
+        self._parts = (cfg, motion, sensor, rng)  # the child builds its PlanController
         self._proc = self._start()
 
     def _start(self) -> Any:
         proc = self._ctx.Process(
             target=_serve_plans,
-            args=(self._controller, self._in, self._out, os.getpid(), self.nice),
+            args=(self._parts, self._in, self._out, os.getpid(), self.nice),
             name="infotrack-planner",
             daemon=True,
         )

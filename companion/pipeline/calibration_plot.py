@@ -29,8 +29,15 @@ def live_series(
     of ``Plan.summary``) with their realised costs: ``pipeline.plots.realised_cost``, the
     definition of costs.png (the frame entropies at t0 + dt, ..., t0 + T dt, the last frame
     before each; NaN where the run ended first). None when no plan predicted a cost (the
-    proportional controller). Plans whose sample count differs from the first's are left out."""
-    rows = [p for p in plans if p.get("cost_mean") is not None and p.get("best_costs")]
+    proportional controller). Plans whose sample count differs from the first's are left out,
+    and so are plans a deadline cut short of the horizon (their costs cover fewer steps)."""
+    rows = [
+        p
+        for p in plans
+        if p.get("cost_mean") is not None
+        and p.get("best_costs")
+        and not p.get("evaluated", {}).get("horizon_steps_skipped")
+    ]
     if not rows:
         return None
     s = len(rows[0]["best_costs"])

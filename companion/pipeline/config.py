@@ -122,6 +122,16 @@ PLANNER_FIELDS = (
         "the frame path goes first and the plan, due once a control period, takes the rest",
     ),
     Field(
+        "deadline_ms",
+        float,
+        0.0,
+        lo=0.0,
+        hi=600000.0,
+        doc="each plan's deadline from its start: the best candidate found by then is used and "
+        "what it had no time for is in the plan record (a slow machine gets a worse plan, not a "
+        "late one); 0: half the control period dt_s",
+    ),
+    Field(
         "estimator",
         str,
         "boers",
@@ -168,10 +178,24 @@ COMPANION_FIELDS = (
         0.0,
         lo=0.0,
         hi=2.0,
-        doc="OpenCV capture-to-arrival delay",
+        doc="capture-to-arrival delay of frames stamped on arrival (OpenCV, non-flightsim RTP)",
     ),
-    Field("max_pose_gap_s", float, 0.5, lo=0.02, hi=5.0, doc="largest telemetry gap bridged"),
-    Field("pose_wait_s", float, 0.3, lo=0.0, hi=5.0, doc="how long a frame waits for its pose"),
+    Field(
+        "max_pose_gap_s",
+        float,
+        0.5,
+        lo=0.02,
+        hi=5.0,
+        doc="largest telemetry gap bridged (live: at least 2.5 periods of the rate obtained)",
+    ),
+    Field(
+        "pose_wait_s",
+        float,
+        0.3,
+        lo=0.0,
+        hi=5.0,
+        doc="how long a frame waits for its pose (live: at least 2 periods of the rate obtained)",
+    ),
     Field("heartbeat_wait_s", float, 15.0, lo=1.0, hi=600.0, doc="wait for the autopilot"),
 )
 HOME_FIELDS = (
@@ -233,6 +257,14 @@ class CompanionConfig:
         ``dt_s``, at least 1."""
         k = self.planner["frames_per_step"]
         return k if k > 0 else max(1, round(self.camera_rate_hz * self.planner["dt_s"]))
+
+    @property
+    def plan_deadline_s(self) -> float:
+        """Each plan's deadline (s): ``[planner] deadline_ms``, or (0) half the control period,
+        which leaves the other half for the last unit of work to finish, the hand-off and a
+        planner process at a lower priority on a busy machine."""
+        ms = self.planner["deadline_ms"]
+        return ms / 1e3 if ms > 0 else 0.5 * self.planner["dt_s"]
 
 
 def companion_config(raw: dict, path: Path | None = None) -> CompanionConfig:

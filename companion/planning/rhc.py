@@ -54,6 +54,7 @@ Pure: no I/O; randomness comes from the ``numpy.random.Generator`` passed in.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -156,6 +157,9 @@ class Plan:
     costs: np.ndarray  # (C, S) each candidate's sampled costs J^s
     # the chosen sequence's costs from ``predictive_runs`` independent evaluations (R S,), or None
     predictive: np.ndarray | None = None
+    # a plan made against a deadline: what it evaluated and what it had no time for
+    # (``RecedingHorizonPlanner.plan``); None for a plan without one
+    evaluated: dict[str, Any] | None = None
 
     @property
     def sequence(self) -> np.ndarray:
@@ -174,7 +178,7 @@ class Plan:
         return float(self.controls[self.best, 0])
 
     def summary(self) -> dict[str, Any]:
-        return {
+        out = {
             "best": self.best,
             "sequence": self.sequence.tolist(),
             "cost_mean": self.cost_mean.tolist(),
@@ -183,6 +187,9 @@ class Plan:
             "n_samples": self.n_samples,
             "best_costs": self.best_costs.tolist(),
         }
+        if self.evaluated is not None:
+            out["evaluated"] = dict(self.evaluated)
+        return out
 
 
 class RecedingHorizonPlanner:
@@ -210,20 +217,38 @@ class RecedingHorizonPlanner:
         positions: np.ndarray,
         log_weights: np.ndarray,
         rng: np.random.Generator,
+        stop: Callable[[], bool] | None = None,
     ) -> Plan:
         """Evaluate every candidate from the current filter (positions (N, 2), log-weights (N,))
-        and return the minimum-expected-entropy sequence with the statistics of all."""
+        and return the minimum-expected-entropy sequence with the statistics of all.
+
+        ``stop()`` makes it an anytime plan (a deadline; the caller owns the clock): asked
+        between units of work, and once it says so the plan is made from what was evaluated by
+        then. The search's horizon ends at the step reached (the first step is always
+        evaluated), in faithful mode the candidates not reached are left out, further adaptive
+        batches and predictive runs are not started (one cut short is dropped); the tie-break
+        still runs. ``Plan.evaluated`` records all of it."""
         cfg = self.config
         controls = self.candidates
-        ev = self.evaluate(state, positions, log_weights, controls, rng, cfg.n_samples)
+        ev = self.evaluate(state, positions, log_weights, controls, rng, cfg.n_samples, stop)
+        batches_dropped, samples_skipped = 0, 0
         if cfg.adaptive:
             while ev.costs.shape[1] < cfg.max_samples and not separated(ev.costs):
                 more = min(cfg.sample_batch, cfg.max_samples - ev.costs.shape[1])
                 if more < 2:
                     break
-                ev = ev.concat(self.evaluate(state, positions, log_weights, controls, rng, more))
+                if not ev.complete or (stop is not None and stop()):
+                    samples_skipped = cfg.max_samples - ev.costs.shape[1]
+                    break
+                extra = self.evaluate(state, positions, log_weights, controls, rng, more, stop)
+                if not extra.complete:
+                    batches_dropped = 1
+                    samples_skipped = cfg.max_samples - ev.costs.shape[1]
+                    break
+                ev = ev.concat(extra)
         mean, bound = cost_statistics(ev.costs)
-        best = int(np.argmin(mean))
+        done = np.ones(len(controls), bool) if ev.evaluated is None else ev.evaluated
+        best = int(np.flatnonzero(done)[np.argmin(mean[done])])
         rollout = self.platform.rollout(state, controls, cfg.dt_s)
         if cfg.tie_break != "none":
             tied = tied_with_best(ev.costs, best)
@@ -231,19 +256,62 @@ class RecedingHorizonPlanner:
                 best = self._break_tie(state, positions, log_weights, rollout, tied, rng)
         predictive = None
         if cfg.predictive_runs:
-            predictive = self.predictive_costs(state, positions, log_weights, controls[best], rng)
+            predictive = self.predictive_costs(
+                state, positions, log_weights, controls[best], rng, stop
+            )
+        record = None
+        if stop is not None:
+            record = self._evaluated(ev, done, samples_skipped, batches_dropped, predictive)
+        p_detect = ev.detected.mean(axis=1)
+        if ev.evaluated is not None:
+            p_detect = np.where(done, p_detect, np.nan)  # candidates not reached: unknown
         return Plan(
             controls,
             best,
             mean,
             bound,
-            ev.detected.mean(axis=1),
+            p_detect,
             ev.step_entropy.mean(axis=1),
             ev.costs.shape[1],
             rollout,
             ev.costs,
             predictive,
+            record,
         )
+
+    def _evaluated(
+        self,
+        ev: Evaluation,
+        done: np.ndarray,
+        samples_skipped: int,
+        batches_dropped: int,
+        predictive: np.ndarray | None,
+    ) -> dict[str, Any]:
+        """The plan record of an anytime plan: what was evaluated, what was skipped."""
+        cfg = self.config
+        steps = cfg.horizon_steps if ev.horizon_steps is None else ev.horizon_steps
+        runs = 0 if predictive is None else len(predictive) // cfg.n_samples
+        n_done = int(np.count_nonzero(done))
+        out = {
+            "candidates": n_done,
+            "candidates_skipped": len(done) - n_done,
+            "horizon_steps": steps,
+            "horizon_steps_skipped": cfg.horizon_steps - steps,
+            "samples": int(ev.costs.shape[1]),
+            # adaptive: the samples up to max_samples that the deadline left undrawn (a batch
+            # cut short is dropped whole and counted in these)
+            "samples_skipped": samples_skipped,
+            "sample_batches_dropped": batches_dropped,
+            "predictive_runs": runs,
+            "predictive_runs_skipped": cfg.predictive_runs - runs,
+        }
+        out["deadline_hit"] = bool(
+            out["candidates_skipped"]
+            or out["horizon_steps_skipped"]
+            or samples_skipped
+            or out["predictive_runs_skipped"]
+        )
+        return out
 
     def predictive_costs(
         self,
@@ -252,16 +320,23 @@ class RecedingHorizonPlanner:
         log_weights: np.ndarray,
         sequence: np.ndarray,
         rng: np.random.Generator,
-    ) -> np.ndarray:
+        stop: Callable[[], bool] | None = None,
+    ) -> np.ndarray | None:
         """The costs (R N_s,) of ``sequence`` (T,) from ``predictive_runs`` = R evaluations, each
-        with its own particle propagation (``RhcConfig.predictive_runs``)."""
+        with its own particle propagation (``RhcConfig.predictive_runs``). With ``stop`` (a
+        deadline) a run is started only while it says go on and kept only when it was finished:
+        fewer runs, or None when there was no time for any."""
         cfg = self.config
         chosen = np.asarray(sequence, float)[None, :]
-        runs = [
-            self.evaluate(state, positions, log_weights, chosen, rng, cfg.n_samples).costs[0]
-            for _ in range(cfg.predictive_runs)
-        ]
-        return np.concatenate(runs)
+        runs = []
+        for _ in range(cfg.predictive_runs):
+            if stop is not None and stop():
+                break
+            ev = self.evaluate(state, positions, log_weights, chosen, rng, cfg.n_samples, stop)
+            if not ev.complete:
+                break
+            runs.append(ev.costs[0])
+        return np.concatenate(runs) if runs else None
 
     def predicted_mean(
         self, positions: np.ndarray, log_weights: np.ndarray, rng: np.random.Generator
@@ -324,8 +399,10 @@ class RecedingHorizonPlanner:
         controls: np.ndarray,
         rng: np.random.Generator,
         n_samples: int,
+        stop: Callable[[], bool] | None = None,
     ) -> Evaluation:
-        """Sampled horizon costs of the control sequences ``controls`` (C, T)."""
+        """Sampled horizon costs of the control sequences ``controls`` (C, T); ``stop`` (a
+        deadline) may cut it short (``Evaluation.horizon_steps`` / ``evaluated``)."""
         cfg = self.config
         controls = self.platform.clip(np.atleast_2d(controls))
         x0 = np.asarray(positions, float).reshape(-1, 2)
@@ -344,6 +421,7 @@ class RecedingHorizonPlanner:
                 rng,
                 n_samples,
                 kl,
+                stop,
             )
         return evaluate_fast(
             x0,
@@ -360,4 +438,5 @@ class RecedingHorizonPlanner:
             cfg.blas_threads,
             kl,
             COLUMN_ESTIMATORS[cfg.estimator],
+            stop,
         )

@@ -43,13 +43,26 @@ _THREADPOOLS: list = []  # the controller, made on first use (after numpy's BLAS
 @dataclass(frozen=True)
 class Evaluation:
     """Sampled costs: ``costs`` (C, S) = J^s per candidate and sample, ``step_entropy`` (C, S, T),
-    ``detected`` (C, S) at least one non-empty observation in the sampled sequence."""
+    ``detected`` (C, S) at least one non-empty observation in the sampled sequence.
+
+    An evaluation told to stop (a deadline) is cut short and says so: only the first
+    ``horizon_steps`` steps were evaluated (the costs sum those; later steps' entropies are NaN),
+    and in the faithful path only the candidates ``evaluated`` (the others' costs are NaN)."""
 
     costs: np.ndarray
     step_entropy: np.ndarray
     detected: np.ndarray
+    horizon_steps: int | None = None  # steps evaluated (None: the whole horizon)
+    evaluated: np.ndarray | None = None  # (C,) bool candidates evaluated (None: all)
+
+    @property
+    def complete(self) -> bool:
+        """Every candidate over the whole horizon."""
+        return self.horizon_steps is None and self.evaluated is None
 
     def concat(self, other: Evaluation) -> Evaluation:
+        if not (self.complete and other.complete):
+            raise ValueError("only complete evaluations are concatenated")
         return Evaluation(
             np.concatenate([self.costs, other.costs], axis=1),
             np.concatenate([self.step_entropy, other.step_entropy], axis=1),
@@ -86,6 +99,7 @@ def evaluate_faithful(
     rng: np.random.Generator,
     n_samples: int,
     frames_per_step: int = 1,
+    stop: Callable[[], bool] | None = None,
 ) -> Evaluation:
     """Sampled costs of the candidates flown as ``looks`` (C, T K: the camera's poses, K =
     ``frames_per_step`` per step, the last at the step's end) from the particles ``x0`` (N, 2)
@@ -93,7 +107,9 @@ def evaluate_faithful(
     estimator, handed the last look's log-likelihood function). Each step: predict over each
     look's ``dt / K`` (the filter's frame interval), one target drawn from the predicted set and
     seen by the K looks where it is at each (eq. 11), the K updates, the entropy of eq. (13) at
-    the last look (the filter's own, from its previous frame), resample."""
+    the last look (the filter's own, from its previous frame), resample. ``stop()`` (a deadline)
+    is asked before each candidate after the first: once it says so the remaining candidates are
+    left out (``Evaluation.evaluated``, their costs NaN)."""
     poses = poses_of(looks)
     kl = frames_per_step
     dt_look = dt / kl
@@ -102,6 +118,10 @@ def evaluate_faithful(
     ent = np.zeros((c, n_samples, t))
     det = np.zeros((c, n_samples), bool)
     for ci in range(c):
+        if ci and stop is not None and stop():
+            ent[ci:] = np.nan
+            done = np.arange(c) < ci
+            return Evaluation(ent.sum(axis=2), ent, det, evaluated=done)
         for s in range(n_samples):
             x, lw = x0, lw0  # line 1: the prior particle set
             for k in range(t):
@@ -154,15 +174,18 @@ def evaluate_fast(
     blas_threads: int | None = 1,
     frames_per_step: int = 1,
     column_entropy: Callable[..., np.ndarray] | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> Evaluation:
     """The estimator of ``evaluate_faithful`` for the candidates ``controls`` (C, T) flown as
     ``looks`` (C, T K poses, K = ``frames_per_step``), batched over candidates and samples;
     ``mixture`` and ``binned`` choose the mixture sum (``planning.mixture.log_mixture``);
     ``column_entropy(step, logf)`` the step entropies of the columns (default: the paper's
     piecewise-linear, ``pl_entropy.entropy_columns``); BLAS runs on ``blas_threads`` threads (None:
-    the library's own) when threadpoolctl is installed."""
+    the library's own) when threadpoolctl is installed. ``stop()`` (a deadline) is asked before
+    each horizon step after the first: once it says so the horizon ends there
+    (``Evaluation.horizon_steps``), every candidate and sample scored over the same steps."""
     args = (x0, lw0, controls, looks, motion, sensor, dt, rng, n_samples, mixture, binned)
-    args += (frames_per_step, column_entropy)
+    args += (frames_per_step, column_entropy, stop)
     if blas_threads is None or ThreadpoolController is None:
         return _fast_steps(*args)
     if not _THREADPOOLS:
@@ -256,6 +279,7 @@ def _fast_steps(
     binned: bool,
     frames_per_step: int,
     column_entropy: Callable[..., np.ndarray] | None,
+    stop: Callable[[], bool] | None = None,
 ) -> Evaluation:
     motion = ComponentsMemo.wrap(motion_model)  # each step's components serve twice
     column_entropy = column_entropy or _pl_columns
@@ -278,6 +302,9 @@ def _fast_steps(
     parent_gid = np.zeros(c, int)
     x_prev = x0
     for k in range(t):
+        if k and stop is not None and stop():  # the deadline: a shorter horizon for everyone
+            ent[:, :, k:] = np.nan
+            return Evaluation(ent[:, :, :k].sum(axis=2), ent, det, horizon_steps=k)
         xs = [x_prev]  # shared prediction (common random numbers), one sub-step per look
         for _ in range(kl):
             xs.append(motion.sample(xs[-1], dt_look, rng))

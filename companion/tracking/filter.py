@@ -23,7 +23,11 @@ import numpy as np
 
 from companion.tracking.entropy import DEFAULT_ESTIMATOR, EntropyEstimator, get_estimator
 from companion.tracking.motion import ComponentsMemo, MotionModel
-from companion.tracking.particles import ParticleSet, normalize_log_weights
+from companion.tracking.particles import (
+    ParticleSet,
+    normalize_log_weights,
+    normalized_with_weights,
+)
 from companion.tracking.resampling import EssPolicy
 from companion.tracking.sensors import Observation, SensorModel
 
@@ -48,6 +52,12 @@ class ParticleFilter:
 
     Public state: ``motion``, ``rng``, ``policy``, the current ``particles``, ``resample_count``
     and ``recoveries``; ``last_step`` is the read-only record of the last step.
+
+    The weights are normalised once per step, in ``update``; the mean, the ESS test and the next
+    predict use them as they are. ``reference_arithmetic=True`` normalises them again wherever
+    they are used, as the filter was first written: the same draws either way, the weights apart
+    by a rounding at most, but a seeded run is then bit for bit the reference's (the lockstep
+    experiments use it, so their published figures stay reproducible).
     """
 
     def __init__(
@@ -56,8 +66,11 @@ class ParticleFilter:
         particles: ParticleSet,
         rng: np.random.Generator,
         policy: EssPolicy | None = None,
+        *,
+        reference_arithmetic: bool = False,
     ) -> None:
         self.motion = motion
+        self.reference_arithmetic = bool(reference_arithmetic)
         self.particles = particles
         self.rng = rng
         self.policy = policy or EssPolicy()
@@ -73,9 +86,13 @@ class ParticleFilter:
         positions: np.ndarray,
         rng: np.random.Generator,
         policy: EssPolicy | None = None,
+        *,
+        reference_arithmetic: bool = False,
     ) -> ParticleFilter:
         """A filter whose initial set is ``positions`` ``(N, d)`` with equal weights."""
-        return cls(motion, ParticleSet(positions), rng, policy)
+        return cls(
+            motion, ParticleSet(positions), rng, policy, reference_arithmetic=reference_arithmetic
+        )
 
     @property
     def last_step(self) -> FilterStep | None:
@@ -100,28 +117,38 @@ class ParticleFilter:
         current, resampled = self.policy.apply(self.particles, self.rng)
         self.resample_count += int(resampled)
         moved = self._motion().sample(current.positions, dt, self.rng)
-        bad = ~np.all(np.isfinite(moved), axis=1)
-        if np.any(bad):
-            moved[bad] = current.positions[bad]
-            self.recoveries["nan_position"] += 1
-        self.particles = ParticleSet(moved, normalize_log_weights(current.log_weights))
+        if not np.isfinite(np.add.reduce(moved, axis=None)):  # a NaN or inf makes the sum so
+            bad = ~np.all(np.isfinite(moved), axis=1)
+            if np.any(bad):
+                moved[bad] = current.positions[bad]
+                self.recoveries["nan_position"] += 1
+        # no normalisation here: update's (or, with reference arithmetic, the ESS test's) serves
+        self.particles = ParticleSet(moved, current.normalized_log_weights())
         self._step = FilterStep(prev, self.particles, float(dt))
         return self.particles
 
     def update(self, sensor: SensorModel, z: Observation) -> ParticleSet:
         """Weight by ``p(z | x)``; ``z=None`` is the empty observation (recovery rules above)."""
-        ll = np.asarray(sensor.log_likelihood(z, self.particles.positions), float)
-        bad = np.isnan(ll) | (ll == np.inf)
-        if np.any(bad):
-            ll = np.where(bad, -np.inf, ll)
-            self.recoveries["nan_likelihood"] += 1
+        positions = self.particles.positions
+        ll = np.asarray(sensor.log_likelihood(z, positions), float).reshape(-1)
+        if len(ll) != len(positions):
+            raise ValueError(f"log-likelihood must be ({len(positions)},), got {len(ll)} values")
+        if not np.add.reduce(ll, axis=None) < np.inf:  # a NaN or +inf entry makes it NaN or +inf
+            bad = np.isnan(ll) | (ll == np.inf)
+            if np.any(bad):
+                ll = np.where(bad, -np.inf, ll)
+                self.recoveries["nan_likelihood"] += 1
         new = self.particles.log_weights + ll
-        rejected = not np.any(np.isfinite(new))
+        rejected = not np.isfinite(new).any()
         if rejected:
             self.recoveries["all_weights_zero"] += 1
             ll = np.zeros_like(ll)
             new = self.particles.log_weights.copy()
-        self.particles = ParticleSet(self.particles.positions, normalize_log_weights(new))
+        if self.reference_arithmetic:
+            self.particles = ParticleSet.from_arrays(positions, normalize_log_weights(new))
+        else:  # the step's one normalisation, its exponentials the weights
+            lw, w = normalized_with_weights(new)
+            self.particles = ParticleSet.from_arrays(positions, lw, lw, w)
         if self._step is not None:
             self._step = FilterStep(
                 self._step.prev, self._step.predicted, self._step.dt, ll, sensor, z, rejected

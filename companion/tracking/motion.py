@@ -30,6 +30,7 @@ DENSE_MAX_PAIRS = 50_000  # "auto" may use the truncated path above this many (p
 TRUNCATE_MAX_FRACTION = 0.3  # ... when at most this fraction of the pairs is within reach
 GRID_FACTOR_FLOOR = -230.0  # separable grid path: smaller kernel/weight factors are dropped
 DENSE_CHUNK_PAIRS = 1_000_000  # the dense path works on row blocks of at most this many pairs
+_JUMPING_BIT_GENERATORS = (np.random.PCG64, np.random.PCG64DXSM)  # one 64-bit step per double
 
 
 @runtime_checkable
@@ -80,6 +81,10 @@ class IsotropicMixtureMotion:
     def components(self, x_old: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError
 
+    def samples_through_components(self) -> bool:
+        """Whether ``sample`` asks ``components`` (so that ``ComponentsMemo`` serves it)."""
+        return True
+
     # -- shared ----------------------------------------------------------------------------------
     def variance(self, dt: float) -> float:
         """Per-axis variance of one step of length ``dt`` seconds (m^2)."""
@@ -96,10 +101,43 @@ class IsotropicMixtureMotion:
         return 3.0 * self.sigma(dt)
 
     def sample(self, positions: np.ndarray, dt: float, rng: np.random.Generator) -> np.ndarray:
-        """Draw ``x_k ~ p(. | x_{k-1})`` for each row of ``positions (N, d)``."""
+        """Draw ``x_k ~ p(. | x_{k-1})`` for each row of ``positions (N, d)``.
+
+        Where every parent has exactly one component (off-road or one-way road motion) the
+        component choice is skipped; the generator is advanced past the uniforms the general
+        sampler (``sample_reference``) would draw, so both give the same draws."""
         x = np.asarray(positions, float).reshape(-1, self.dim)
         n = len(x)
         means, log_w, parent = self.components(x, dt)
+        if len(parent) != n:
+            return self._sample_components(means, log_w, parent, n, dt, rng)
+        skip_uniforms(rng, n)
+        if not np.array_equal(parent, np.arange(n)):
+            means = means[np.argsort(parent)]
+        out = rng.standard_normal((n, self.dim))
+        out *= self.sigma(dt)
+        out += means
+        return out
+
+    def sample_reference(
+        self, positions: np.ndarray, dt: float, rng: np.random.Generator
+    ) -> np.ndarray:
+        """The general mixture sampler: one uniform per particle picks its component (walking
+        the parent's cumulative component weights), then the Gaussian step; ``sample``'s
+        reference."""
+        x = np.asarray(positions, float).reshape(-1, self.dim)
+        means, log_w, parent = self.components(x, dt)
+        return self._sample_components(means, log_w, parent, len(x), dt, rng)
+
+    def _sample_components(
+        self,
+        means: np.ndarray,
+        log_w: np.ndarray,
+        parent: np.ndarray,
+        n: int,
+        dt: float,
+        rng: np.random.Generator,
+    ) -> np.ndarray:
         w = np.exp(log_w)
         u = rng.random(n)
         chosen = _kth_of_parent(parent, 0, n)
@@ -159,6 +197,17 @@ class IsotropicMixtureMotion:
         return isotropic_mixture_log_density(
             xn, means, clw, self.variance(dt), method, self.nsigma_truncate
         )
+
+
+def skip_uniforms(rng: np.random.Generator, n: int) -> None:
+    """Move ``rng`` on exactly as ``rng.random(n)`` would, without making the numbers: PCG64 and
+    PCG64DXSM (numpy's default) spend one 64-bit step per double and can jump ahead; other bit
+    generators draw and discard."""
+    bit = rng.bit_generator
+    if isinstance(bit, _JUMPING_BIT_GENERATORS):
+        bit.advance(n)
+    else:
+        rng.random(n)
 
 
 def _kth_of_parent(parent: np.ndarray, k: int, n: int) -> np.ndarray:
@@ -306,6 +355,23 @@ class RandomWalk(IsotropicMixtureMotion):
         x = np.asarray(x_old, float).reshape(-1, self.dim)
         return x, np.zeros(len(x)), np.arange(len(x))
 
+    def samples_through_components(self) -> bool:
+        """False unless a subclass gives the walk other means (a drift): then ``sample`` is the
+        mixture sampler of the base class."""
+        return type(self).components is not RandomWalk.components
+
+    def sample(self, positions: np.ndarray, dt: float, rng: np.random.Generator) -> np.ndarray:
+        """``x + sigma * noise``: the same draws as the general sampler (``sample_reference``),
+        which spends one uniform per particle on choosing its only component."""
+        if self.samples_through_components():
+            return IsotropicMixtureMotion.sample(self, positions, dt, rng)
+        x = np.asarray(positions, float).reshape(-1, self.dim)
+        skip_uniforms(rng, len(x))
+        out = rng.standard_normal(x.shape)
+        out *= self.sigma(dt)
+        out += x  # x + sigma * noise, in place: the same roundings, one array fewer
+        return out
+
 
 class RoadMotion(IsotropicMixtureMotion):
     """Terrain-dependent motion, eq. (16), on a ``RoadNetwork`` (2-D, north/east metres).
@@ -364,8 +430,11 @@ class ComponentsMemo:
 
     @staticmethod
     def wrap(motion: Any) -> Any:
-        """The memo when ``motion`` samples through its own ``components``, else ``motion``."""
-        return ComponentsMemo(motion) if isinstance(motion, IsotropicMixtureMotion) else motion
+        """The memo when ``motion`` samples through its own ``components``, else ``motion``
+        (a plain random walk's components are its particles: nothing to remember)."""
+        if isinstance(motion, IsotropicMixtureMotion) and motion.samples_through_components():
+            return ComponentsMemo(motion)
+        return motion
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self._motion, name)
@@ -379,4 +448,6 @@ class ComponentsMemo:
         return self._value
 
     def sample(self, positions: np.ndarray, dt: float, rng: np.random.Generator) -> np.ndarray:
+        if not self._motion.samples_through_components():
+            return self._motion.sample(positions, dt, rng)
         return type(self._motion).sample(self, positions, dt, rng)

@@ -21,8 +21,63 @@ def _inverse_cdf(weights: np.ndarray, u: np.ndarray) -> np.ndarray:
     return np.minimum(np.searchsorted(c, u, side="right"), len(weights) - 1)
 
 
+def _inverse_cdf_evenly_spaced(weights: np.ndarray, offset: float) -> np.ndarray:
+    """``_inverse_cdf(weights, u)`` for ``u_k = (k + offset) / N`` without its binary search.
+
+    Particle ``i`` is picked for the ``u_k < c_i`` not below ``c_{i-1}``, so the index of draw
+    ``k`` is the number of ``i`` whose count ``M_i = #{k : u_k < c_i}`` is <= k. ``M_i`` is about
+    ``ceil(N c_i - offset)``; the guess is corrected against the very ``u_k`` (each
+    ``u_{M-1} < c_i <= u_M``), so the indices are exactly the search's (the reference: tested).
+    Weights the search would not take (all zero, non-finite) go to the search itself. Arrays are
+    reused where they can be: a fresh large array costs page faults."""
+    n = len(weights)
+    padded = np.empty(n + 2)  # padded[j] = u_{j-1}, with -inf before and +inf after
+    u = padded[1:-1]
+    np.add(np.arange(n), offset, out=u)
+    u /= n
+    padded[0], padded[-1] = -np.inf, np.inf
+    c = np.cumsum(weights)
+    c /= c[-1]
+    if not c[-1] == 1.0:
+        return _inverse_cdf(weights, u)
+    near = np.multiply(c, n)
+    near -= offset
+    np.ceil(near, out=near)
+    np.clip(near, 0, n, out=near)
+    m = near.astype(np.intp)
+    wrong = np.empty(n, bool)
+    for _ in range(4):  # rounding moves the guess by one at most; more means unsorted weights
+        np.take(padded, m, out=near)  # u_{M-1}
+        np.greater_equal(near, c, out=wrong)
+        too_many = bool(wrong.any())
+        if too_many:
+            m -= wrong
+        np.take(padded[1:], m, out=near)  # u_M
+        np.less(near, c, out=wrong)
+        too_few = bool(wrong.any())
+        if too_few:
+            m += wrong
+        if not (too_many or too_few):
+            m[-1] = n  # draws at or past the last c go to the last particle (the search's clip)
+            counts = np.bincount(m[:-1], minlength=n + 1)
+            return np.cumsum(counts, out=counts)[:n]
+    return _inverse_cdf(weights, u)
+
+
+SEARCH_BELOW = 2048  # fewer particles: the binary search is the cheaper inverse CDF
+
+
 def systematic(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """One uniform offset, N evenly spaced points: ``u_k = (k + U) / N``."""
+    n = len(weights)
+    offset = rng.random()
+    if n < SEARCH_BELOW:
+        return _inverse_cdf(np.asarray(weights, float), (np.arange(n) + offset) / n)
+    return _inverse_cdf_evenly_spaced(np.asarray(weights, float), offset)
+
+
+def systematic_reference(weights: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """``systematic`` by binary search of the cumulative weights (its reference)."""
     n = len(weights)
     return _inverse_cdf(np.asarray(weights, float), (np.arange(n) + rng.random()) / n)
 
@@ -71,7 +126,7 @@ def resample(ps: ParticleSet, rng: np.random.Generator, scheme: str = "systemati
             f"unknown resampling scheme {scheme!r} (known: {', '.join(SCHEMES)})"
         ) from None
     idx = fn(ps.weights(), rng)
-    return ParticleSet(ps.positions[idx], np.full(ps.n, -np.log(ps.n)))
+    return ParticleSet.equally_weighted(np.take(ps.positions, idx, axis=0))  # rows: faster than []
 
 
 ESS_ROUNDING = 1e-9  # relative rounding allowed in ESS = 1 / sum(w^2) (N up to 10^6 terms)

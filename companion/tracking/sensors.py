@@ -42,13 +42,20 @@ class LinearGaussian:
             raise ValueError(f"sensor variance must be > 0, got {var}")
         self.var = float(var)
         self.dim = int(dim)
+        self._log_norm = 0.5 * self.dim * math.log(2.0 * math.pi * self.var)
 
     def log_likelihood(self, z: Observation, positions: np.ndarray) -> np.ndarray:
         x = np.asarray(positions, float).reshape(-1, self.dim)
         if z is None:
             return np.full(len(x), -np.inf)
-        d2 = np.sum((x - np.asarray(z, float).reshape(1, self.dim)) ** 2, axis=1)
-        return -0.5 * d2 / self.var - 0.5 * self.dim * math.log(2.0 * math.pi * self.var)
+        sq = x - np.asarray(z, float).reshape(1, self.dim)
+        sq *= sq
+        # the row sum written out in 2-D: the same additions as np.sum(axis=1), without its cost
+        d2 = sq[:, 0] + sq[:, 1] if self.dim == 2 else np.add.reduce(sq, axis=1)
+        d2 *= -0.5
+        d2 /= self.var
+        d2 -= self._log_norm
+        return d2
 
     def draw(self, x: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """One measurement of a target at ``x (d,)``."""
