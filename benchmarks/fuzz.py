@@ -1,6 +1,11 @@
 """Hostile-input flood against a real `flightsim run` process over UDP on 127.0.0.1.
 
     .venv/bin/python benchmarks/fuzz.py --packets 100000 --json out/bench/fuzz.json
+    .venv/bin/python benchmarks/fuzz.py --target companion --packets 100000 --json PATH
+
+``--target sim`` (the default) is described here; ``--target companion`` attacks a real
+`companion run` engaged against `flightsim run` (benchmarks/fuzz_companion.py, which takes the
+same packet mix from this module).
 
 `flightsim run` (JSBSim, no video, paced at 1x) sends its telemetry to a listener on 127.0.0.1
 (the normal client, which puts the aircraft in GUIDED so that any accepted setpoint would be
@@ -43,6 +48,7 @@ from pathlib import Path  # noqa: E402
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
+from infotrack.geodesy import Home  # noqa: E402
 from infotrack.runlog import report_json  # noqa: E402
 
 mavlink = mavutil.mavlink
@@ -51,11 +57,11 @@ MEASURED = ("ATTITUDE", "GLOBAL_POSITION_INT")
 NAN, INF = float("nan"), float("inf")
 
 
-class _Encoder:
+class Encoder:
     """Packs messages as MAVLink 2 frames from a forged sender (no socket)."""
 
-    def __init__(self) -> None:
-        self.mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    def __init__(self, src_system: int = 255, src_component: int = 190) -> None:
+        self.mav = mavlink.MAVLink(None, srcSystem=src_system, srcComponent=src_component)
         self._msgs: list = []
         self._uses = 0
 
@@ -119,7 +125,7 @@ def absurd_messages(rng: np.random.Generator) -> list:
     ]
 
 
-def hostile_packet(rng: np.random.Generator, enc: _Encoder) -> bytes:
+def hostile_packet(rng: np.random.Generator, enc: Encoder) -> bytes:
     """One datagram of the mix described in the module docstring."""
     kind = int(rng.integers(6))
     if kind == 0:  # random bytes, sometimes starting with a MAVLink marker
@@ -145,6 +151,90 @@ def hostile_packet(rng: np.random.Generator, enc: _Encoder) -> bytes:
             return enc.pack(mavlink.MAVLink_timesync_message(0, int(rng.integers(1, 2**40))))
         return enc.pack(mavlink.MAVLink_param_request_list_message(1, 1))
     return frame  # valid framing, absurd fields
+
+
+# ------------------------------------ forged autopilot packets (the companion target)
+AUTOPILOT_IDS = (1, 1)  # system, component of the autopilot the companion trusts
+SENT_COMMANDS = (176, 178, 511, 512)  # what the companion sends: mode, speed, interval, request
+AIRSPEED_PARAMS = (b"AIRSPEED_MIN", b"AIRSPEED_MAX", b"ARSPD_FBW_MIN", b"ARSPD_FBW_MAX")
+IMPOSSIBLE_ATTITUDE = (  # per field: roll, pitch, yaw, body rates (rad, rad/s)
+    (NAN, INF, -INF, 4.0, -1e30),
+    (NAN, INF, 2.0, -1e30),
+    (NAN, -INF, 7.0, 1e30),
+    (NAN, INF, 100.0, -1e30),
+)
+
+
+def absurd_forgery(rng: np.random.Generator, enc, now_ms: int) -> bytes:
+    """One packet with the autopilot's ids whose content no autopilot sends."""
+    m = mavlink
+    near = int(now_ms + rng.integers(-1500, 1500)) & 0xFFFFFFFF
+    far = int(now_ms + rng.choice([-1, 1]) * rng.integers(3_000, 2**31)) & 0xFFFFFFFF
+    kind = int(rng.integers(9))
+    if kind == 0:  # attitude on the clock, one field or more impossible (the rest sane)
+        a = [float(x) for x in rng.uniform(-0.5, 0.5, 6)]
+        for i in rng.choice(6, int(rng.integers(1, 7)), replace=False):
+            a[i] = float(rng.choice(IMPOSSIBLE_ATTITUDE[min(int(i), 3)]))
+        msg = m.MAVLink_attitude_message(near, *a)
+    elif kind == 1:  # a plausible attitude far off the clock
+        msg = m.MAVLink_attitude_message(far, *[float(x) for x in rng.uniform(-0.5, 0.5, 6)])
+    elif kind == 2:  # a position on the clock beyond the globe (|lat| > 90 deg, |lon| > 180)
+        lat = int(rng.choice([1, -1]) * rng.integers(900_000_001, 2**31 - 1))
+        lon = int(rng.choice([1, -1]) * rng.integers(1_800_000_001, 2**31 - 1))
+        alt = int(rng.integers(-(2**31), 2**31 - 1))
+        v = [int(x) for x in rng.integers(-32768, 32767, 3)]
+        msg = m.MAVLink_global_position_int_message(near, lat, lon, alt, alt, *v, 65535)
+    elif kind == 3:  # a position far off the clock
+        msg = m.MAVLink_global_position_int_message(far, 0, 0, 0, 0, 0, 0, 0, 0)
+    elif kind == 4:  # another vehicle type or firmware on the autopilot's ids, any mode
+        hb_type = int(rng.choice([0, 2, 6, 13, 18, 255]))
+        autopilot = int(rng.choice([0, 12, 19, 255]))
+        mode = int(rng.integers(0, 2**32))
+        msg = m.MAVLink_heartbeat_message(hb_type, autopilot, int(rng.integers(256)), mode, 4, 3)
+    elif kind == 5:  # acknowledgements of commands never sent
+        cmd = int(rng.choice([0, 16, 20, 400, 410, 520, 43000, 65000]))
+        msg = m.MAVLink_command_ack_message(cmd, int(rng.integers(0, 256)))
+    elif kind == 6:  # an airspeed parameter that is no airspeed
+        name = AIRSPEED_PARAMS[int(rng.integers(len(AIRSPEED_PARAMS)))]
+        value = float(rng.choice([NAN, INF, -5.0, 0.0, 1e30, 3e38, 900.0]))
+        msg = m.MAVLink_param_value_message(name, value, 9, 300, 0)
+    elif kind == 7:  # TIMESYNC answers to requests never made
+        ts1 = int(rng.integers(-(2**62), 2**62))
+        msg = m.MAVLink_timesync_message(int(rng.integers(1, 2**62)), ts1)
+    else:  # HOME_POSITION beyond the globe
+        msg = m.MAVLink_home_position_message(
+            2**31 - 1, -(2**31), 2**31 - 1, NAN, INF, -INF, [NAN, 0, 0, 0], NAN, NAN, NAN
+        )
+    return bytes(msg.pack(enc.mav, force_mavlink1=False))
+
+
+def plausible_forgery(rng: np.random.Generator, enc, now_ms: int, home: Home) -> list[bytes]:
+    """Packets with the autopilot's ids that only a signature tells from the autopilot's."""
+    m = mavlink
+    t = int(now_ms + rng.integers(-100, 300)) & 0xFFFFFFFF
+    kind = int(rng.integers(6))
+    if kind == 0:  # a false attitude on the clock
+        roll, pitch, yaw = rng.uniform(-0.7, 0.7), rng.uniform(-0.2, 0.2), rng.uniform(-3, 3)
+        msgs = [m.MAVLink_attitude_message(t, roll, pitch, yaw, 0.0, 0.0, 0.0)]
+    elif kind == 1:  # a false position on the clock, a few hundred metres off
+        dn, de = rng.uniform(-400, 400, 2)
+        lat = round((home.lat_deg + dn / 111_320.0) * 1e7)
+        lon = round((home.lon_deg + de / (111_320.0 * math.cos(math.radians(home.lat_deg)))) * 1e7)
+        alt = int(rng.uniform(60, 200) * 1000)
+        msgs = [m.MAVLink_global_position_int_message(t, lat, lon, alt, alt, 1600, 0, 0, 9000)]
+    elif kind == 2:  # the pilot took over (ArduPlane LOITER, RTL, MANUAL, FBWA)
+        mode = int(rng.choice([12, 11, 0, 5]))
+        msgs = [m.MAVLink_heartbeat_message(1, 3, 0x81 | 0x10, mode, 4, 3)]
+    elif kind == 3:  # the companion's commands refused
+        cmd = int(rng.choice(SENT_COMMANDS))
+        msgs = [m.MAVLink_command_ack_message(cmd, int(rng.choice([2, 4])))]
+    elif kind == 4:  # airspeed limits that exclude the real ones
+        name = AIRSPEED_PARAMS[int(rng.integers(len(AIRSPEED_PARAMS)))]
+        msgs = [m.MAVLink_param_value_message(name, float(rng.uniform(25, 40)), 9, 300, 0)]
+    else:  # a clock restart (reboot), confirmed by a short run of samples
+        t0 = int(rng.integers(1000, 20_000))
+        msgs = [m.MAVLink_attitude_message(t0 + 20 * i, 0.0, 0.0, 0.0, 0, 0, 0) for i in range(4)]
+    return [bytes(x.pack(enc.mav, force_mavlink1=False)) for x in msgs]
 
 
 def _rate(conn, seconds: float, stop_if=None) -> tuple[float, int]:
@@ -174,7 +264,30 @@ def _wait(conn, kind: str, timeout_s: float, cond=None):
 
 
 def main(argv: list[str] | None = None) -> int:
+    pick = argparse.ArgumentParser(add_help=False)
+    pick.add_argument("--target", choices=("sim", "companion"), default="sim")
+    known, rest = pick.parse_known_args(argv)
+    if known.target == "companion":
+        return _companion_fuzz().main(rest, mix=sys.modules[__name__])
+    return fuzz_sim(rest)
+
+
+def _companion_fuzz():
+    """benchmarks/fuzz_companion.py, loaded by path (benchmarks/ is kept off the import path)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "fuzz_companion", Path(_here) / "fuzz_companion.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def fuzz_sim(argv: list[str]) -> int:
+    """``--target sim``: the flood at `flightsim run` described in the module docstring."""
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--target", choices=("sim",), default="sim")
     ap.add_argument("--json", required=True, metavar="PATH")
     ap.add_argument("--packets", type=int, default=100000)
     ap.add_argument("--rate", type=float, default=10000.0, help="flood packets per wall second")
@@ -187,7 +300,7 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit("--packets: 1..10000000")
 
     rng = np.random.default_rng(args.seed)
-    enc = _Encoder()
+    enc = Encoder()
     load0 = os.getloadavg()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))

@@ -3,10 +3,14 @@ message-rate requests, setpoints and estimate publication.
 
 The companion is a component of the vehicle's system (component 191, MAV_TYPE_ONBOARD_CONTROLLER).
 A receive thread decodes everything the autopilot sends; a service thread sends our HEARTBEAT at
-1 Hz, TIMESYNC at 1 Hz, and asks ATTITUDE and GLOBAL_POSITION_INT again whenever their measured
-rate falls below what we asked for (a ground station lowered it), and reads the airspeed limits
-a speed command must respect (PARAM_REQUEST_READ, retried a few times). Bad packets are counted
-and skipped; socket errors are counted and the link keeps trying.
+1 Hz, TIMESYNC at 1 Hz, measures the rates of ATTITUDE and GLOBAL_POSITION_INT on the autopilot's
+clock every 2 s and, when they are below what we asked for, asks again with growing intervals and
+then settles on the rate obtained (``companion/link/rates.py``: one warning, a new request only
+when the rate changes or the autopilot restarts), sizing the pose gap and the frame's pose wait to
+it; and it reads the airspeed limits a speed command must respect (PARAM_REQUEST_READ, retried a
+few times). Bad packets are counted and skipped; socket errors are counted and the link keeps
+trying. Every message received goes to the tlog (pymavlink's own logfile is never written on a
+UDP link) through ``GuardedFile``: a full disk loses log records (counted), never telemetry.
 """
 
 from __future__ import annotations
@@ -14,9 +18,10 @@ from __future__ import annotations
 import logging
 import math
 import os
+import struct
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,13 +31,15 @@ import numpy as np
 os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 (signing, messages above id 255)
 from pymavlink import mavutil
 
-from companion.link.clock import ClockMap
+from companion.link.clock import ClockMap, StampClock
 from companion.link.pose_history import PoseHistory
 from companion.link.profiles import AutopilotProfile, profile_for
+from companion.link.rates import SILENCE_GAPS, RateNegotiator, pose_limits, silence_limit
 from infotrack.config import UserError
 from infotrack.geodesy import Home, geodetic_to_ned
 from infotrack.mavlink.datagrams import whole_datagrams
 from infotrack.mavlink.signing import install_signing
+from infotrack.runlog import GuardedFile
 
 log = logging.getLogger(__name__)
 mavlink = mavutil.mavlink
@@ -41,6 +48,17 @@ COMPANION_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 STREAMED = {"ATTITUDE": 30, "GLOBAL_POSITION_INT": 33}
 PARAM_RETRY_S = 2.0  # the airspeed-limit parameters are asked again this often while unknown
 PARAM_TRIES = 5  # ... at most this many times in all
+MAX_AIRSPEED_MPS = 150.0  # no airspeed limit of a fixed-wing autopilot is above this
+
+
+def plausible_position(lat_e7: int, lon_e7: int, relative_alt_mm: int) -> bool:
+    """A GLOBAL_POSITION_INT on the globe, within 100 km of home's height (forged or corrupt
+    ones beyond are never put in the pose history)."""
+    return (
+        abs(lat_e7) <= 900_000_000
+        and abs(lon_e7) <= 1_800_000_000
+        and (abs(relative_alt_mm) <= 100_000_000)
+    )
 
 
 @dataclass
@@ -49,6 +67,7 @@ class LinkStatus:
 
     system_id: int = 0
     autopilot: int = -1
+    vehicle_type: int = -1  # MAV_TYPE of the first autopilot HEARTBEAT
     custom_mode: int = -1
     base_mode: int = 0
     last_heartbeat_local: float = -math.inf
@@ -72,6 +91,8 @@ class AutopilotLink:
         silence_timeout_s: float = 0.4,
         heartbeat_timeout_s: float = 2.5,
         tlog_path: str | Path | None = None,
+        max_pose_gap_s: float = 0.5,
+        pose_wait_s: float = 0.3,
         clock=time.monotonic,
     ) -> None:
         self.url = url
@@ -84,16 +105,27 @@ class AutopilotLink:
         self.heartbeat_timeout_s = heartbeat_timeout_s
         self.tlog_path = tlog_path
         self.clock = clock
-        self.poses = PoseHistory()
+        self.poses = PoseHistory(max_gap_s=max_pose_gap_s)
+        self.configured_limits = (float(max_pose_gap_s), float(pose_wait_s))
+        self._packet_gaps: deque[float] = deque(maxlen=SILENCE_GAPS)  # the autopilot's packets
+        self._silence_s = silence_limit((), silence_timeout_s)  # raised for a sparse link
+        self._gap_count = 0
+        self.pose_wait_s = float(pose_wait_s)  # raised with the pose gap when telemetry is slow
+        self.rates = RateNegotiator(self.telemetry_hz)
+        self.tlog: GuardedFile | None = None
         self.timesync = ClockMap()
+        self.stamp_clock = StampClock(max_ahead_s=max_pose_gap_s)
         self.status = LinkStatus()
         self.profile: AutopilotProfile | None = None
         self._conn = None
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._threads: list[threading.Thread] = []
-        self._rate_window: Counter = Counter()
+        self._rate_window: Counter = Counter()  # accepted samples per stream in the window
         self._rate_window_start = 0.0
+        self._window_stamp0: float | None = None  # the newest stamp when the window began
+        self._newest_stamp: float | None = None
+        self._window_restarted = False
         self.measured_rates: dict[str, float] = {}
         self._home_event = threading.Event()
         self._last_empty_poll = -math.inf
@@ -116,7 +148,7 @@ class AutopilotLink:
             raise UserError(f"--connect {self.url}: cannot open: {exc}") from None
         whole_datagrams(self._conn)  # a cut frame never swallows the autopilot's next packets
         if self.tlog_path is not None:
-            self._conn.setup_logfile(str(self.tlog_path), mode="wb")
+            self.tlog = GuardedFile(self.tlog_path, binary=True)  # written by _recv
         if self.signing_key is not None:
             install_signing(self._conn, self.signing_key)
         deadline = self.clock() + wait_s
@@ -171,13 +203,16 @@ class AutopilotLink:
             except OSError:
                 pass
             self._conn = None
+        if self.tlog is not None:
+            self.tlog.close()
 
     # ------------------------------------------------------------------- queries
     def alive(self) -> bool:
         """True while packets flow and heartbeats are recent.
 
         Silence is judged on evidence, not on the wall clock alone: the link is silent only when
-        a receive poll that found nothing came ``silence_timeout_s`` after the last packet. A
+        a receive poll that found nothing came ``silence_timeout_s`` after the last packet (longer
+        when the autopilot's packets are that sparse: ``silence_limit``). A
         companion starved of CPU (its receive thread not running) therefore does not mistake its
         own stall for a silent autopilot; an autopilot that really stops is noticed within
         ``silence_timeout_s`` plus one poll (50 ms).
@@ -186,8 +221,13 @@ class AutopilotLink:
         if s.last_heartbeat_local == -math.inf:
             return False
         looked = max(self._last_empty_poll, s.last_packet_local)
-        silent = self._last_empty_poll - s.last_packet_local > self.silence_timeout_s
+        silent = self._last_empty_poll - s.last_packet_local > self._silence_s
         return not silent and looked - s.last_heartbeat_local <= self.heartbeat_timeout_s
+
+    def autopilot_time_now(self) -> float | None:
+        """The autopilot's time now from its telemetry stamps (``StampClock``): runs between
+        samples, at the simulator's speed-up too; None before the first sample."""
+        return self.stamp_clock.now(self.clock())
 
     def boot_time_now(self) -> float | None:
         return self.timesync.to_boot(self.clock())
@@ -244,13 +284,14 @@ class AutopilotLink:
 
     def airspeed_limits(self) -> tuple[float, float] | None:
         """The autopilot's airspeed range (m/s) from the profile's parameter pairs, the first
-        pair whose two values are known and sane (0 < min <= max); None until then."""
+        pair whose two values are known and sane (0 < min <= max <= 150 m/s: a larger value is
+        no airspeed limit but a forged or corrupt PARAM_VALUE); None until then."""
         if self.profile is None:
             return None
         known = self.status.params
         for lo_name, hi_name in self.profile.airspeed_limit_params:
             lo, hi = known.get(lo_name), known.get(hi_name)
-            if lo is not None and hi is not None and 0.0 < lo <= hi:
+            if lo is not None and hi is not None and 0.0 < lo <= hi <= MAX_AIRSPEED_MPS:
                 return float(lo), float(hi)
         return None
 
@@ -258,11 +299,29 @@ class AutopilotLink:
         assert self.profile is not None
         return [n for pair in self.profile.airspeed_limit_params for n in pair]
 
-    def request_rates(self) -> None:
+    def request_rates(self, why: str = "start") -> None:
         interval_us = 1e6 / self.telemetry_hz
         for msg_id in STREAMED.values():
             self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us)
         self.status.counters["rate_requests"] += 1
+        self.rates.asked(self.clock(), why)
+
+    def rate_report(self) -> dict:
+        """The telemetry rates asked and obtained, the requests made, and the pose limits used."""
+        return {
+            "asked_hz": self.telemetry_hz,
+            "measured_hz": {k: round(v, 2) for k, v in self.measured_rates.items()},
+            "settled_hz": (
+                {k: round(v, 2) for k, v in self.rates.settled.items()}
+                if self.rates.settled is not None
+                else None
+            ),
+            "rate_requests": self.rates.requests,
+            "requests": self.rates.history,
+            "max_pose_gap_s": self.poses.max_gap_s,
+            "pose_wait_s": self.pose_wait_s,
+            "silence_timeout_s": self._silence_s,
+        }
 
     def send_roll_setpoint(self, roll_rad: float) -> bool:
         """Stream one SET_ATTITUDE_TARGET with the profile's encoding; False if refused."""
@@ -358,19 +417,30 @@ class AutopilotLink:
         if msg.get_type() == "BAD_DATA":
             self.status.counters["bad_packets"] += 1
             return None
+        if self.tlog is not None:  # pymavlink's own logfile is never written on UDP links
+            usec = int(time.time() * 1e6) & ~3
+            self.tlog.write(struct.pack(">Q", usec) + bytes(msg.get_msgbuf()))
         return msg
 
     def _is_autopilot(self, msg) -> bool:
+        """An autopilot's HEARTBEAT; once one is known, only one with its vehicle type and
+        firmware (an autopilot does not change them in flight: a HEARTBEAT that does is forged or
+        corrupt, and its mode must not release the engagement)."""
+        s = self.status
+        known = s.vehicle_type < 0 or (msg.type, msg.autopilot) == (s.vehicle_type, s.autopilot)
         return (
             msg.get_srcComponent() == 1
             and msg.type not in (mavlink.MAV_TYPE_GCS, mavlink.MAV_TYPE_ONBOARD_CONTROLLER)
             and msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+            and known
         )
 
     def _on_heartbeat(self, msg) -> None:
         s = self.status
         if s.system_id == 0:
             s.system_id = msg.get_srcSystem()
+        if s.vehicle_type < 0:
+            s.vehicle_type = msg.type
         s.autopilot = msg.autopilot
         s.custom_mode = msg.custom_mode
         s.base_mode = msg.base_mode
@@ -395,18 +465,26 @@ class AutopilotLink:
         kind = msg.get_type()
         now = self.clock()
         if msg.get_srcComponent() == 1:
+            gap = now - self.status.last_packet_local
+            if math.isfinite(gap):
+                self._packet_gaps.append(gap)
+                self._gap_count += 1
+                if self._gap_count % 8 == 0:  # a sort of 128 floats every 8 packets
+                    self._silence_s = silence_limit(self._packet_gaps, self.silence_timeout_s)
             self.status.last_packet_local = now
         self.status.counters[f"rx_{kind}"] += 1
-        self._rate_window[kind] += 1
         if kind == "HEARTBEAT":
             if self._is_autopilot(msg):
                 self._on_heartbeat(msg)
+            elif msg.get_srcComponent() == 1:
+                self.status.counters["foreign_heartbeats"] += 1
         elif kind == "ATTITUDE":
             t = msg.time_boot_ms / 1000.0
             restarts = self.poses.clock_restarts
             if self.poses.add_attitude(
                 t, msg.roll, msg.pitch, msg.yaw, (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
             ):
+                self._rate_window[kind] += 1
                 self._on_stamp(t, now, restarts)
             else:
                 self.status.counters["bad_attitude"] += 1
@@ -414,11 +492,15 @@ class AutopilotLink:
             if self.home is None:
                 return
             t = msg.time_boot_ms / 1000.0
+            if not plausible_position(msg.lat, msg.lon, msg.relative_alt):
+                self.status.counters["bad_position"] += 1
+                return
             ned = geodetic_to_ned(msg.lat * 1e-7, msg.lon * 1e-7, 0.0, self.home)
             ned[2] = -msg.relative_alt / 1000.0
             vel = np.array([msg.vx, msg.vy, msg.vz], float) / 100.0
             restarts = self.poses.clock_restarts
             if self.poses.add_position(t, ned, vel):
+                self._rate_window[kind] += 1
                 self._on_stamp(t, now, restarts)
             else:
                 self.status.counters["bad_position"] += 1
@@ -444,7 +526,14 @@ class AutopilotLink:
             self.status.counters["clock_restarts"] += 1
             log.warning("autopilot boot clock went back to %.1f s: reboot? clock map reset", boot_s)
             self.timesync.reset()
+            self.stamp_clock.reset()
+            self.rates.restart()  # a rebooted autopilot streams its defaults again
+            self._newest_stamp = boot_s
+            self._window_restarted = True
+        elif self._newest_stamp is None or boot_s > self._newest_stamp:
+            self._newest_stamp = boot_s
         self.timesync.add_arrival(boot_s, local_s)
+        self.stamp_clock.add(boot_s, local_s)
 
     # ------------------------------------------------------------------ service
     def _service_loop(self) -> None:
@@ -468,15 +557,40 @@ class AutopilotLink:
             ):
                 self.request_params(self._airspeed_param_names())
                 next_params, param_tries = now + PARAM_RETRY_S, param_tries + 1
-            span = now - self._rate_window_start
-            if span >= 2.0:
-                self.measured_rates = {k: self._rate_window[k] / span for k in STREAMED}
-                self._rate_window.clear()
-                self._rate_window_start = now
-                low = [k for k, r in self.measured_rates.items() if r < 0.8 * self.telemetry_hz]
-                if low and self.alive():
-                    log.info(
-                        "telemetry rate low (%s); asking again",
-                        ", ".join(f"{k} {self.measured_rates[k]:.1f} Hz" for k in low),
-                    )
-                    self.request_rates()
+            if now - self._rate_window_start >= 2.0:
+                self._rate_step(now)
+
+    def _rate_step(self, now: float) -> None:
+        """Measure the streams' rates over the window just ended (on the autopilot's clock, so a
+        sped-up simulator is judged per its own second) and act on the negotiator's decision."""
+        stamp0, stamp1 = self._window_stamp0, self._newest_stamp
+        counts = {k: self._rate_window[k] for k in STREAMED}
+        restarted = self._window_restarted
+        self._rate_window.clear()
+        self._rate_window_start, self._window_stamp0 = now, stamp1
+        self._window_restarted = False
+        if restarted:
+            return  # no valid window: a clock restart inside it
+        if any(counts.values()):
+            if stamp0 is None or stamp1 is None or stamp1 - stamp0 < 0.5:
+                return  # the first samples, or too short a span of stamps to judge
+            self.measured_rates = {k: n / (stamp1 - stamp0) for k, n in counts.items()}
+        elif self.alive():
+            self.measured_rates = dict.fromkeys(counts, 0.0)  # heartbeats, no telemetry
+        else:
+            return  # a silent autopilot: nothing to measure
+        max_gap, wait = pose_limits(self.measured_rates, *self.configured_limits)
+        if abs(max_gap - self.poses.max_gap_s) > 0.1 * self.poses.max_gap_s:
+            log.info("telemetry rate: pose gap limit %.2f s, pose wait %.2f s", max_gap, wait)
+        self.poses.max_gap_s, self.pose_wait_s = max_gap, wait
+        self.stamp_clock.max_ahead_s = max_gap
+        if not self.alive():
+            return  # asked again only of an autopilot that is there
+        decision = self.rates.update(now, self.measured_rates)
+        if decision.warning:
+            log.warning("%s", decision.warning)
+            self.status.counters["rate_warnings"] += 1
+        if decision.info:
+            log.info("%s", decision.info)
+        if decision.request:
+            self.request_rates("rate changed" if decision.info else "rate low")

@@ -16,29 +16,70 @@ import numpy as np
 
 from camera.geometry import Pose
 
+MAX_RATE_RAD_S = 50.0  # body rates beyond this (2900 deg/s) are no aircraft's
+
+
+class JumpRule:
+    """The rule for stamps that jump, shared by the live history and the replay's reboot check.
+
+    A stamp more than ``jump_s`` ahead of the last one taken, or more than ``jump_s`` behind it,
+    is held, not taken: one forged or corrupt packet stamped far in the future would otherwise
+    make every later real sample look out of order, and the pose would be lost for good. The
+    jump is taken only when ``confirm`` samples in a row continue from it (each at most
+    ``jump_s`` after the one before); a confirmed jump backwards is a clock restart (an
+    autopilot reboot). A stamp up to ``jump_s`` behind the last one (or equal to it) is out of
+    order and dropped.
+    """
+
+    def __init__(self, jump_s: float = 2.0, confirm: int = 3) -> None:
+        self.jump_s = float(jump_s)
+        self.confirm = int(confirm)
+        self.last: float | None = None
+        self._pending: list[tuple[float, object]] = []
+
+    def reset(self) -> None:
+        self.last = None
+        self._pending.clear()
+
+    def offer(self, t: float, item: object) -> tuple[str, list[tuple[float, object]]]:
+        """Judge one stamp: (verdict, the (stamp, item) pairs taken now, in order). Verdicts:
+        ``append`` (taken), ``out_of_order`` and ``held`` (not taken, yet), ``jump`` and
+        ``restart`` (a confirmed jump: the held samples and this one are taken)."""
+        last = self.last
+        if last is None or last < t <= last + self.jump_s:
+            self._pending.clear()
+            self.last = t
+            return "append", [(t, item)]
+        if last - self.jump_s <= t <= last:
+            return "out_of_order", []
+        pending = self._pending
+        if pending and pending[-1][0] < t <= pending[-1][0] + self.jump_s:
+            pending.append((t, item))
+        else:
+            self._pending = pending = [(t, item)]
+        if len(pending) < self.confirm:
+            return "held", []
+        verdict = "restart" if pending[0][0] < last else "jump"
+        taken = list(pending)
+        pending.clear()
+        self.last = taken[-1][0]
+        return verdict, taken
+
 
 class _Ring:
-    """Bounded time series of fixed-width float rows, appended in time order.
-
-    A stamp that jumps (more than ``jump_s`` ahead of the last one, or more than ``jump_s``
-    behind it) is held, not appended: one forged or corrupt packet stamped far in the future
-    would otherwise make every later real sample look out of order, and the pose would be lost
-    for good. The jump is taken only when ``confirm`` samples in a row continue from it; a
-    confirmed jump backwards is a clock restart (autopilot reboot) and clears the history.
-    """
+    """Bounded time series of fixed-width float rows, appended in time order under the
+    ``JumpRule``; a confirmed jump backwards (a clock restart) clears the history."""
 
     def __init__(self, width: int, capacity: int, jump_s: float = 2.0, confirm: int = 3) -> None:
         self.t = np.full(capacity, np.nan)
         self.v = np.full((capacity, width), np.nan)
         self.capacity = capacity
-        self.jump_s = float(jump_s)
-        self.confirm = int(confirm)
+        self.rule = JumpRule(jump_s, confirm)
         self.count = 0  # total appended
         self.out_of_order = 0
         self.held = 0  # stamps that jumped and were not (yet) confirmed
         self.jumps = 0  # confirmed forward jumps
         self.restarts = 0  # confirmed backward jumps: the history was cleared
-        self._pending: list[tuple[float, np.ndarray]] = []
 
     def _push(self, t: float, row: np.ndarray) -> None:
         i = self.count % self.capacity
@@ -48,33 +89,19 @@ class _Ring:
 
     def append(self, t: float, row: np.ndarray) -> bool:
         """Append a sample; False when it is out of order or held as a jump."""
-        if self.count == 0:
-            self._push(t, row)
-            return True
-        last = self.t[(self.count - 1) % self.capacity]
-        if last < t <= last + self.jump_s:
-            self._pending.clear()
-            self._push(t, row)
-            return True
-        if last - self.jump_s <= t <= last:
+        verdict, taken = self.rule.offer(t, row)
+        if verdict == "out_of_order":
             self.out_of_order += 1
-            return False
-        if self._pending and self._pending[-1][0] < t <= self._pending[-1][0] + self.jump_s:
-            self._pending.append((t, row))
-        else:
-            self._pending = [(t, row)]
-        if len(self._pending) < self.confirm:
+        elif verdict == "held":
             self.held += 1
-            return False
-        if self._pending[0][0] < last:
+        elif verdict == "restart":
             self.restarts += 1
             self.count = 0
-        else:
+        elif verdict == "jump":
             self.jumps += 1
-        for tp, rp in self._pending:
+        for tp, rp in taken:
             self._push(tp, rp)
-        self._pending.clear()
-        return True
+        return bool(taken)
 
     def ordered(self) -> tuple[np.ndarray, np.ndarray]:
         n = min(self.count, self.capacity)
@@ -134,7 +161,13 @@ class PoseHistory:
     ) -> bool:
         row = np.array([roll, pitch, yaw, *rates], float)
         finite = np.isfinite(t) and np.all(np.isfinite(row))
-        if not finite or abs(roll) > np.pi or abs(pitch) > np.pi / 2:
+        if (  # an angle or rate no attitude has (forged or corrupt): never an interpolant
+            not finite
+            or abs(roll) > np.pi
+            or abs(pitch) > np.pi / 2
+            or abs(yaw) > 2 * np.pi
+            or np.any(np.abs(row[3:]) > MAX_RATE_RAD_S)
+        ):
             self.rejected += 1
             return False
         with self._lock:

@@ -113,10 +113,14 @@ class FrameTracker:
         self._unexplained.clear()
 
     def process(self, time_s: float, image: np.ndarray, pose: Pose) -> FrameResult | None:
-        """One frame at its own time with the pose at that time; None if out of order."""
+        """One frame at its own time with the pose at that time; None if out of order or not
+        of the camera's size (its pixels would be read with another camera's geometry)."""
         t0 = time.perf_counter()
         if self.time_s is not None and time_s <= self.time_s:
             self.counters["out_of_order"] += 1
+            return None
+        if image.shape[:2] != (self.camera.height, self.camera.width):
+            self.counters["wrong_size"] += 1
             return None
         # area limits scale with the slant range along the optical axis (tilted cameras)
         dets = self.classifier.detect(image, self.camera, self.camera.viewing_range(pose))

@@ -7,6 +7,8 @@ position, ORGN for the home; TimeUS is the boot clock). Real logs are imperfect,
 made strictly increasing here: repeated stamps (the same message logged from two links) are
 dropped and counted, a stamp that goes back is dropped and reported as a jump, and a forward gap
 longer than the pose gap is reported as a jump (``PoseHistory`` then refuses poses inside it).
+An autopilot reboot (both streams' clocks restarting, ``companion/replay/reboots.py``) is not a
+jump: each boot is cleaned on its own and shifted onto one continuous replay clock.
 A log that stops being readable before its end is read up to there, with a warning saying where.
 
 Frames are aligned by a frame-timestamp file (``frames.csv``: ``seq,time_us`` as
@@ -28,6 +30,13 @@ from pathlib import Path
 import numpy as np
 
 from companion.link.pose_history import PoseHistory
+from companion.replay.reboots import (
+    BootMap,
+    boot_offsets,
+    epochs_of,
+    paired_reboots,
+    restart_points,
+)
 from infotrack.config import UserError
 from infotrack.geodesy import Home, geodetic_to_ned
 
@@ -46,10 +55,12 @@ class Series:
     name: str
     t: list[float] = field(default_factory=list)
     rows: list[tuple[float, ...]] = field(default_factory=list)
+    log_t: list[float] = field(default_factory=list)  # the logger's clock (tlog), else nan
 
-    def add(self, t: float, *row: float) -> None:
+    def add(self, t: float, *row: float, log_t: float = math.nan) -> None:
         self.t.append(float(t))
         self.rows.append(tuple(float(v) for v in row))
+        self.log_t.append(float(log_t))
 
 
 @dataclass(frozen=True)
@@ -110,6 +121,22 @@ def clean_series(
     return keep, jumps, counts
 
 
+def clean_epochs(
+    t: np.ndarray, epoch: np.ndarray, max_gap_s: float, name: str
+) -> tuple[np.ndarray, list[Jump], Counter]:
+    """``clean_series`` on each boot epoch of a series on its own (epochs are index ranges)."""
+    keep = np.zeros(len(t), bool)
+    jumps: list[Jump] = []
+    counts: Counter = Counter()
+    for k in np.unique(epoch) if len(epoch) else ():
+        idx = np.flatnonzero(epoch == k)
+        kk, jj, cc = clean_series(t[idx], max_gap_s, name)
+        keep[idx] = kk
+        jumps += jj
+        counts += cc
+    return keep, jumps, counts
+
+
 def finite_difference_velocity(t: np.ndarray, ned: np.ndarray) -> np.ndarray:
     """(N, 3) NED velocity by differences of positions (for logs without a velocity)."""
     if len(t) < 2:
@@ -145,12 +172,35 @@ class TelemetryLog:
 
     def pose_history(
         self, home: Home, max_gap_s: float
-    ) -> tuple[PoseHistory, list[Jump], dict[str, int]]:
-        """A PoseHistory holding the whole log (strictly increasing), its jumps and counts."""
+    ) -> tuple[PoseHistory, list[Jump], dict[str, int], BootMap]:
+        """A PoseHistory holding the whole log on the replay clock (strictly increasing across
+        reboots), its jumps, counts, and the boot epochs with their shifts."""
         att_t = np.asarray(self.attitude.t, float)
         pos_t = np.asarray(self.position.t, float)
-        keep_a, jumps_a, count_a = clean_series(att_t, max_gap_s, "attitude")
-        keep_p, jumps_p, count_p = clean_series(pos_t, max_gap_s, "position")
+        reboots = paired_reboots(restart_points(att_t), restart_points(pos_t))
+        ep_a = epochs_of(len(att_t), [r[0] for r in reboots])
+        ep_p = epochs_of(len(pos_t), [r[1] for r in reboots])
+        keep_a, jumps_a, count_a = clean_epochs(att_t, ep_a, max_gap_s, "attitude")
+        keep_p, jumps_p, count_p = clean_epochs(pos_t, ep_p, max_gap_s, "position")
+        kept = [
+            (t[k], np.asarray(series.log_t, float)[k], ep[k])
+            for t, series, ep, k in (
+                (att_t, self.attitude, ep_a, keep_a),
+                (pos_t, self.position, ep_p, keep_p),
+            )
+        ]
+        offsets, how = boot_offsets(kept, len(reboots) + 1, max_gap_s)
+        boots = BootMap(offsets)
+        for k, ((_, _, before, after), found) in enumerate(zip(reboots, how, strict=True), 1):
+            boots.reboots.append(
+                {"boot": k + 1, "before_s": before, "after_s": after, "shift_s": offsets[k]}
+                | {"gap_from": found}
+            )
+        att_t = att_t + np.asarray(offsets)[ep_a]  # the replay clock
+        pos_t = pos_t + np.asarray(offsets)[ep_p]
+        if keep_a.any() and keep_p.any():
+            ta, tp = att_t[keep_a], pos_t[keep_p]
+            boots.span_s = (max(ta.min(), tp.min()), min(ta.max(), tp.max()))
         hist = PoseHistory(capacity=max(len(att_t), len(pos_t), 2), max_gap_s=max_gap_s)
         att = np.asarray(self.attitude.rows, float).reshape(-1, 6)[keep_a]
         for ti, row in zip(att_t[keep_a], att, strict=True):
@@ -172,7 +222,8 @@ class TelemetryLog:
         counts["attitude_samples"] = int(keep_a.sum())
         counts["position_samples"] = int(keep_p.sum())
         counts["rejected_samples"] = hist.rejected
-        return hist, sorted(jumps_a + jumps_p, key=lambda j: j.before_s), counts
+        counts["reboots"] = boots.count
+        return hist, sorted(jumps_a + jumps_p, key=lambda j: j.before_s), counts, boots
 
     def span_s(self) -> tuple[float, float] | None:
         a, p = self.attitude.t, self.position.t
@@ -307,6 +358,7 @@ def _read_tlog(conn, out: TelemetryLog) -> None:
             if origin != src[0]:
                 out.counters["other_source"] += 1
                 return False
+        log_t = getattr(msg, "_timestamp", math.nan)  # the logger's clock
         if kind == "ATTITUDE":
             out.attitude.add(
                 msg.time_boot_ms / 1000.0,
@@ -316,6 +368,7 @@ def _read_tlog(conn, out: TelemetryLog) -> None:
                 msg.rollspeed,
                 msg.pitchspeed,
                 msg.yawspeed,
+                log_t=log_t,
             )
         elif kind == "GLOBAL_POSITION_INT":
             out.position.add(
@@ -327,6 +380,7 @@ def _read_tlog(conn, out: TelemetryLog) -> None:
                 msg.vx / 100.0,
                 msg.vy / 100.0,
                 msg.vz / 100.0,
+                log_t=log_t,
             )
         elif kind == "HOME_POSITION" and out.home_source != "HOME_POSITION":
             out.home = Home(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000.0)

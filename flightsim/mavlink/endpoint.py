@@ -73,8 +73,10 @@ class MavlinkEndpoint:
         signing_key: bytes | None = None,
         loiter_radius_m: float = 80.0,
         max_roll_deg: float = 45.0,
+        max_telemetry_hz: float | None = None,
     ) -> None:
         self.sim = sim
+        self.max_telemetry_hz = max_telemetry_hz
         self.home = home
         self.sysid = system_id
         self.compid = component_id
@@ -133,7 +135,7 @@ class MavlinkEndpoint:
         if self.signing_key is not None:
             install_signing(conn, self.signing_key, link_id=index)
         log.info("MAVLink link %d: %s", index, url)
-        return Link(index, url, conn)
+        return Link(index, url, conn, max_hz=self.max_telemetry_hz)
 
     def _log_sent(self, msg: Any) -> None:
         self.stats.sent += 1

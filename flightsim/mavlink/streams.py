@@ -38,10 +38,11 @@ FIXED_DEFAULTS: dict[str, float | None] = {
 class Link:
     """One pymavlink connection with its own stream intervals (like an ArduPilot channel)."""
 
-    def __init__(self, index: int, url: str, conn: Any) -> None:
+    def __init__(self, index: int, url: str, conn: Any, max_hz: float | None = None) -> None:
         self.index = index
         self.url = url
         self.conn = conn
+        self.max_hz = max_hz  # no message faster than this, whatever is asked (a capped link)
         self.intervals: dict[str, float | None] = {}
         self.next_due: dict[str, float] = {}
         self.group_hz: dict[str, float] = {}
@@ -58,7 +59,9 @@ class Link:
             self.set_interval(msg, 1.0 / hz if hz > 0 else None, now_s)
 
     def set_interval(self, msg: str, interval_s: float | None, now_s: float) -> None:
-        """Set one message's interval in sim seconds (None = do not stream)."""
+        """Set one message's interval in sim seconds (None = do not stream), at most ``max_hz``."""
+        if interval_s is not None and self.max_hz is not None:
+            interval_s = max(interval_s, 1.0 / self.max_hz)
         self.intervals[msg] = interval_s
         if interval_s is not None:
             self.next_due[msg] = now_s

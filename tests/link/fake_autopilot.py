@@ -19,11 +19,18 @@ class FakeAutopilot:
     Answers PARAM_REQUEST_READ for the names in ``params`` (an older ArduPlane's, say).
 
     ``autopilot`` is MAV_AUTOPILOT_PX4 (12) or ARDUPILOTMEGA (3). DO_SET_MODE switches its mode
-    (PX4 refuses OFFBOARD unless setpoints arrived in the last 0.5 s, as PX4 does).
+    (PX4 refuses OFFBOARD unless setpoints arrived in the last 0.5 s, as PX4 does). ATTITUDE and
+    GLOBAL_POSITION_INT go at ``telemetry_hz`` (at most 50) whatever SET_MESSAGE_INTERVAL asks:
+    the command is acknowledged ACCEPTED and ignored, as a capped link does.
     """
 
     def __init__(
-        self, port: int, autopilot: int, custom_mode: int, params: dict[str, float] | None = None
+        self,
+        port: int,
+        autopilot: int,
+        custom_mode: int,
+        params: dict[str, float] | None = None,
+        telemetry_hz: float = 50.0,
     ) -> None:
         self.conn = mavutil.mavlink_connection(
             f"udpout:127.0.0.1:{port}", source_system=1, source_component=1, dialect="ardupilotmega"
@@ -38,6 +45,8 @@ class FakeAutopilot:
         self.param_requests: list[str] = []
         self.speed_commands: list[float] = []  # DO_CHANGE_SPEED airspeeds
         self.received: list[str] = []
+        self.interval_requests: list[tuple[float, int, float]] = []  # (time, msg id, interval us)
+        self.telemetry_every = max(1, round(50.0 / telemetry_hz))  # in 20 ms ticks
         self.t0 = time.monotonic()
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=f, daemon=True) for f in (self._tx, self._rx)]
@@ -66,6 +75,9 @@ class FakeAutopilot:
                 m.home_position_send(473977000, 85456000, 488000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
             t = now - self.t0
             yaw = 0.1 * t
+            if k % self.telemetry_every:
+                k += 1
+                continue
             m.attitude_send(
                 boot_ms, 0.0, 0.05, math.atan2(math.sin(yaw), math.cos(yaw)), 0.0, 0.0, 0.1
             )
@@ -100,6 +112,8 @@ class FakeAutopilot:
                 if msg.command == mavlink.MAV_CMD_DO_SET_MODE:
                     self.mode_commands.append((now, (msg.param1, msg.param2, msg.param3)))
                     result = self._set_mode(now, msg.param2, msg.param3)
+                elif msg.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+                    self.interval_requests.append((now, int(msg.param1), float(msg.param2)))
                 elif msg.command == mavlink.MAV_CMD_DO_CHANGE_SPEED:
                     self.speed_commands.append(float(msg.param2))
                 self.conn.mav.command_ack_send(msg.command, result)

@@ -9,9 +9,7 @@ import socket
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
-import pytest
 
 from tests.link.fake_autopilot import PX4_HOLD, PX4_OFFBOARD, FakeAutopilot
 from tests.sitl.conftest import CompanionProcess
@@ -24,20 +22,6 @@ def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
-
-
-@pytest.fixture(scope="module")
-def video(tmp_path_factory) -> Path:
-    """A short grass-coloured video file (OpenCV source, stamped on arrival)."""
-    path = tmp_path_factory.mktemp("video") / "ground.avi"
-    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (640, 480))
-    rng = np.random.default_rng(0)
-    for _ in range(400):
-        img = np.full((480, 640, 3), (40, 120, 60), np.uint8)
-        img += rng.integers(0, 10, img.shape, dtype=np.uint8)
-        w.write(img)
-    w.release()
-    return path
 
 
 def start_companion(port: int, video: Path, out: Path, *extra: str) -> CompanionProcess:

@@ -12,6 +12,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -75,12 +76,12 @@ class SitlProcess:
 
 
 class CompanionProcess:
-    """`companion run ARGS... --out OUT` started with Popen (console in OUT.log beside OUT);
-    stopped by PID with bounded waits."""
+    """`companion run ARGS... --out OUT` started with Popen (console in OUT.log beside OUT, or
+    in ``log_path``); stopped by PID with bounded waits."""
 
-    def __init__(self, args: list[str], out: Path) -> None:
+    def __init__(self, args: list[str], out: Path, log_path: Path | None = None) -> None:
         self.out = out
-        self.log_path = out.parent / f"{out.name}.log"
+        self.log_path = log_path or out.parent / f"{out.name}.log"
         self._log = self.log_path.open("w")
         cmd = [sys.executable, "-m", "companion", "run", *args, "--out", str(out)]
         self.proc = subprocess.Popen(
@@ -106,6 +107,38 @@ class CompanionProcess:
 
     def summary(self) -> dict:
         return json.loads((self.out / "summary.json").read_text())
+
+
+def errors_after_acquisition(steps_path: Path, truth_path: Path) -> np.ndarray:
+    """Distance (m) from each frame's estimate to the true target, from the first frame with a
+    detection on (steps.jsonl of `companion run` against the truth.jsonl of `flightsim run`)."""
+    truth = [json.loads(x) for x in truth_path.read_text().splitlines() if x.strip()]
+    t_truth = np.array([r["time_s"] for r in truth])
+    target = np.array([r["target"]["position_ne"] for r in truth])
+    steps = [json.loads(x) for x in steps_path.read_text().splitlines()]
+    frames = [s for s in steps if s["kind"] == "frame"]
+    first = next(i for i, s in enumerate(frames) if s["used"] is not None)
+    errors = []
+    for s in frames[first:]:
+        j = min(int(np.searchsorted(t_truth, s["time_s"])), len(t_truth) - 1)
+        errors.append(np.linalg.norm(np.asarray(s["estimate"]["mean_ne"]) - target[j]))
+    return np.asarray(errors)
+
+
+def setpoint_sim_times(tlog: Path) -> np.ndarray:
+    """Sim times of the SET_ATTITUDE_TARGETs `flightsim run` received: the newest telemetry
+    stamp it had sent before each, read from its flight.tlog."""
+    conn = mavutil.mavlink_connection(str(tlog))
+    out, boot = [], 0.0
+    try:
+        while (m := conn.recv_match(blocking=False)) is not None:
+            if m.get_type() == "SET_ATTITUDE_TARGET":
+                out.append(boot)
+            elif hasattr(m, "time_boot_ms") and m.get_srcComponent() == 1:  # the sim's own
+                boot = m.time_boot_ms / 1000.0
+    finally:
+        conn.close()
+    return np.asarray(out)
 
 
 @pytest.fixture

@@ -11,15 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.sitl.conftest import ROOT, CompanionProcess, free_port
+from tests.sitl.conftest import ROOT, CompanionProcess, errors_after_acquisition, free_port
 
 SCENARIO = ROOT / "tests" / "data" / "e2e_track.toml"
-
-
-def _truth(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    t = np.array([r["time_s"] for r in rows])
-    return t, np.array([r["target"]["position_ne"] for r in rows])
 
 
 def _speed_commands(tlog: Path) -> set[float]:
@@ -97,14 +91,7 @@ def test_companion_acquires_and_tracks(sitl, tmp_path):
     first = next(s["airspeed_cmd"] for s in steps if s["kind"] == "plan")
     assert len(chosen) >= 3 and chosen - {first} <= received, (sorted(chosen), sorted(received))
 
-    t_truth, target = _truth(sim.out / "truth.jsonl")
-    frames = [s for s in steps if s["kind"] == "frame"]
-    first = next(i for i, s in enumerate(frames) if s["used"] is not None)
-    errors = []
-    for s in frames[first:]:
-        j = min(int(np.searchsorted(t_truth, s["time_s"])), len(t_truth) - 1)
-        errors.append(np.linalg.norm(np.asarray(s["estimate"]["mean_ne"]) - target[j]))
-    errors = np.asarray(errors)
+    errors = errors_after_acquisition(out / "steps.jsonl", sim.out / "truth.jsonl")
     # before acquisition the estimate is the prior's mean, far from a car 100+ m down the road
     assert np.sqrt(np.mean(errors**2)) <= 20.0, (np.median(errors), errors.max())
     assert {"plan", "frame"} <= {s["kind"] for s in steps}

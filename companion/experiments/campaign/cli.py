@@ -68,6 +68,11 @@ def _run_cli(args: argparse.Namespace) -> int:
         f"({outcome.ran} now, {outcome.skipped} already done, {len(outcome.failed)} failed) "
         f"in {outcome.wall_s:.1f} s; outputs in {out}"
     )
+    if outcome.pool_restarts:
+        print(
+            "note: a worker died; its unfinished runs were run again on a new pool "
+            f"(pool restarts: {outcome.pool_restarts})"
+        )
     if outcome.foreign:
         print(f"note: {outcome.foreign} lines of {out / RESULTS} belong to no run of this campaign")
     if outcome.failed:

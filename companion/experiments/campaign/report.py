@@ -180,6 +180,7 @@ def write_outputs(
         "skipped": outcome.skipped,
         "failed": [{"id": i, "error": e} for i, e in outcome.failed],
         "foreign_lines": outcome.foreign,
+        "pool_restarts": outcome.pool_restarts,
         "wall_s": outcome.wall_s,
         **meta,
         "versions": versions(),

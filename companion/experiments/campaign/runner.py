@@ -166,6 +166,18 @@ class CampaignOutcome:
     failed: list[tuple[str, str]]  # (run id, error line)
     foreign: int  # lines in the results file that belong to no run of this campaign
     wall_s: float
+    pool_restarts: int = 0  # local pools opened again after a worker died
+
+
+WORKER_DEATHS_WITHOUT_PROGRESS = 3  # pool deaths in a row with no run finished: give up
+
+
+def worker_died(exc: BaseException) -> bool:
+    """True when a run's future failed because its worker process died (killed, OOM, crash),
+    not because the run raised: a local pool is then broken and every unfinished run is lost."""
+    from concurrent.futures.process import BrokenProcessPool
+
+    return isinstance(exc, BrokenProcessPool)
 
 
 def run_campaign(
@@ -180,7 +192,14 @@ def run_campaign(
     on_result: Callable[[dict[str, Any]], None] | None = None,
 ) -> CampaignOutcome:
     """Run the campaign's unfinished runs into ``out/results.jsonl`` (on ``executor`` if given,
-    else one opened from ``kind`` / ``workers`` / ``scheduler``) and return every result."""
+    else one opened from ``kind`` / ``workers`` / ``scheduler``) and return every result.
+
+    A worker that dies mid-run breaks a local pool: the runs it lost are run again on a new
+    pool (their results are functions of their descriptions, so the lines are the same as an
+    undisturbed campaign's), for as long as runs finish between deaths; after
+    ``WORKER_DEATHS_WITHOUT_PROGRESS`` deaths in a row without one they are reported failed.
+    Dask reschedules a dead worker's task itself (``distributed.scheduler.allowed-failures``).
+    """
     t0 = time.monotonic()
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -189,6 +208,7 @@ def run_campaign(
     path = out / RESULTS
     writer = ResultWriter(path)  # first: the lock, then the read (which may cut a partial line)
     failed: list[tuple[str, str]] = []
+    restarts = 0
     try:
         done = read_results(path)
         todo = sorted((r for r in campaign.runs if r.id not in done), key=lambda r: -r.work())
@@ -197,30 +217,82 @@ def run_campaign(
             bar = Progress(len(campaign.runs), skipped, progress)
             with contextlib.ExitStack() as stack:
                 stack.callback(bar.close)
-                ex = executor or stack.enter_context(open_executor(kind, workers, scheduler))
-                futures: dict[Future[dict[str, Any]], RunSpec] = {
-                    ex.submit(execute, r): r for r in todo
-                }
-                for fut in as_completed(futures):
-                    run = futures[fut]
-                    try:
-                        rec = fut.result()
-                    except Exception as exc:
-                        msg = f"{type(exc).__name__}: {exc}".splitlines()[0]
-                        failed.append((run.id, msg))
-                        log.error("run %s (%s seed %d) failed: %s", run.id, run.cell, run.seed, msg)
-                        bar.update(False)
-                        continue
-                    writer.append(rec)
-                    done[rec["id"]] = rec
-                    if on_result is not None:
-                        on_result(rec)
-                    bar.update(True)
+                pending, deaths_in_a_row = todo, 0
+                while pending:
+                    with contextlib.ExitStack() as pool:
+                        ex = executor or pool.enter_context(open_executor(kind, workers, scheduler))
+                        finished_before = len(done)
+                        lost = _run_batch(ex, pending, writer, done, failed, bar, on_result)
+                    if not lost:
+                        break
+                    deaths_in_a_row = 0 if len(done) > finished_before else deaths_in_a_row + 1
+                    if executor is not None or deaths_in_a_row >= WORKER_DEATHS_WITHOUT_PROGRESS:
+                        why = "a worker process died" + (
+                            "" if executor is not None else f" {deaths_in_a_row} times in a row"
+                        )
+                        for run in lost:
+                            failed.append((run.id, f"BrokenProcessPool: {why}"))
+                            bar.update(False)
+                        log.error("%s: %d runs not finished", why, len(lost))
+                        break
+                    restarts += 1
+                    log.warning(
+                        "a worker process died: %d unfinished runs go to a new pool", len(lost)
+                    )
+                    pending = lost
     finally:
         writer.close()
     records = [done[r.id] for r in campaign.runs if r.id in done]
     wanted = {r.id for r in campaign.runs}
     foreign = sum(rid not in wanted for rid in done)
     return CampaignOutcome(
-        records, len(todo) - len(failed), skipped, failed, foreign, time.monotonic() - t0
+        records,
+        len(todo) - len(failed),
+        skipped,
+        failed,
+        foreign,
+        time.monotonic() - t0,
+        restarts,
     )
+
+
+def _run_batch(
+    ex: Executor,
+    runs: list[RunSpec],
+    writer: ResultWriter,
+    done: dict[str, dict[str, Any]],
+    failed: list[tuple[str, str]],
+    bar: Progress,
+    on_result: Callable[[dict[str, Any]], None] | None,
+) -> list[RunSpec]:
+    """Submit ``runs`` to ``ex`` and take each result as it finishes (appended, counted); the
+    runs a dead worker took with it are returned, in the order given, to be run again."""
+    futures: dict[Future[dict[str, Any]], RunSpec] = {}
+    lost: set[str] = set()
+    for i, r in enumerate(runs):
+        try:
+            futures[ex.submit(execute, r)] = r
+        except Exception as exc:  # the pool broke while the runs were being handed to it
+            if not worker_died(exc):
+                raise
+            lost.update(x.id for x in runs[i:])
+            break
+    for fut in as_completed(futures):
+        run = futures[fut]
+        try:
+            rec = fut.result()
+        except Exception as exc:
+            if worker_died(exc):
+                lost.add(run.id)
+                continue
+            msg = f"{type(exc).__name__}: {exc}".splitlines()[0]
+            failed.append((run.id, msg))
+            log.error("run %s (%s seed %d) failed: %s", run.id, run.cell, run.seed, msg)
+            bar.update(False)
+            continue
+        writer.append(rec)
+        done[rec["id"]] = rec
+        if on_result is not None:
+            on_result(rec)
+        bar.update(True)
+    return [r for r in runs if r.id in lost]
