@@ -9,7 +9,7 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --upgrade pip
-	$(VPY) -m pip install --quiet -e '.[test,plot,interop,fast,web]'
+	$(VPY) -m pip install --quiet -e '.[test,plot,interop,fast,web,video]'
 	$(VPY) -m pip install --quiet --no-deps 'mavproxy>=1.8.70'
 	touch $(STAMP)
 

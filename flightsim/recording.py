@@ -5,7 +5,8 @@
   pymavlink's ``mavutil.mavlink_connection(path)`` and ``mavlogdump.py``.
 - ``truth.jsonl``: one line per autopilot tick: sim time, aircraft true state, target truth.
   Flushed per line, so a crash loses at most the last line.
-- with ``--record``: ``camera.mp4`` (the rendered frames at the camera rate) and ``frames.csv``
+- with ``--record``: ``camera.mp4`` (H.264, ``infotrack.video_files``: the rendered frames at the
+  camera rate) and ``frames.csv``
   (``seq,time_us``: the sequence number and sim timestamp of each video frame, in video order).
 """
 
@@ -18,10 +19,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 
 from infotrack.config import UserError
+from infotrack.video_files import open_mp4_writer
 
 
 class TlogWriter:
@@ -85,7 +86,7 @@ class VideoRecorder:
     def __init__(self, out_dir: str | Path, fps: float) -> None:
         self.dir = Path(out_dir)
         self.fps = fps
-        self.writer: cv2.VideoWriter | None = None
+        self.writer = None
         self.csv = (self.dir / "frames.csv").open("w", encoding="utf-8")
         self.csv.write("seq,time_us\n")
         self.count = 0
@@ -94,9 +95,9 @@ class VideoRecorder:
         if self.writer is None:
             h, w = image.shape[:2]
             path = str(self.dir / "camera.mp4")
-            self.writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), self.fps, (w, h))
+            self.writer = open_mp4_writer(path, self.fps, (w, h))
             if not self.writer.isOpened():
-                raise UserError(f"{path}: cannot open an MP4 writer (OpenCV mp4v)")
+                raise UserError(f"{path}: cannot open an MP4 writer")
         self.writer.write(image)
         self.csv.write(f"{seq},{round(time_s * 1e6)}\n")
         self.count += 1

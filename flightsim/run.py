@@ -25,6 +25,7 @@ log = logging.getLogger(__name__)
 
 DEFAULT_MAVLINK = ("udpout:127.0.0.1:14550", "tcpin:127.0.0.1:5760")
 DEFAULT_VIDEO_PORT = 5600
+DEFAULT_VIDEO_OUT = "rtp://127.0.0.1:5600"
 MAX_LAG_S = 1.0  # behind the schedule by more than this (wall): stop catching up, rebase, count
 WARMUP_SIM_S = 2.0  # pacing is also reported from this much sim time on (first renders are slow)
 
@@ -36,9 +37,11 @@ def add_parser(subparsers: Any) -> None:
         help="run a scenario as a SITL process (MAVLink endpoint + camera frame stream)",
         description=(
             "Run SCENARIO paced by the wall clock times K, speaking MAVLink like ArduPlane SITL "
-            "on every --mavlink endpoint and serving camera frames on TCP 127.0.0.1:P. Writes "
-            "truth.jsonl, flight.tlog and summary.json (and with --record camera.mp4 + "
-            "frames.csv) to --out. Stops after --duration sim seconds, or on Ctrl-C / SIGTERM."
+            "on every --mavlink endpoint, serving camera frames on TCP 127.0.0.1:P (the private "
+            "stream) and, with --video-out rtp://HOST:PORT, sending them as H.264 over RTP (with "
+            "an SDP file in --out). Writes truth.jsonl, flight.tlog and summary.json (and with "
+            "--record camera.mp4 + frames.csv) to --out. Stops after --duration sim seconds, or "
+            "on Ctrl-C / SIGTERM."
         ),
     )
     p.add_argument("scenario", help="scenario TOML file or bundled name (demo, paper-sim2, ...)")
@@ -59,6 +62,17 @@ def add_parser(subparsers: Any) -> None:
         metavar="P",
         help=f"TCP port of the frame stream on 127.0.0.1 (default {DEFAULT_VIDEO_PORT}; 0 = any "
         "free port, logged; -1 = no frame stream)",
+    )
+    p.add_argument(
+        "--video-out",
+        action="append",
+        nargs="?",
+        const=DEFAULT_VIDEO_OUT,
+        metavar="URL",
+        help=f"also send the camera as H.264 over RTP/UDP to rtp://HOST:PORT (repeatable; without "
+        f"a URL {DEFAULT_VIDEO_OUT}, where QGroundControl listens); the RTP timestamp of each "
+        "frame is its sim exposure time (90 kHz) and the SDP players need is written to --out "
+        "(stream.sdp, then stream-2.sdp, ...)",
     )
     p.add_argument(
         "--video-encoding",
@@ -103,6 +117,14 @@ def add_parser(subparsers: Any) -> None:
         default="jsbsim",
         help="flight-dynamics backend (default jsbsim)",
     )
+    p.add_argument(
+        "--max-telemetry-hz",
+        type=float,
+        default=None,
+        metavar="HZ",
+        help="no message faster than HZ per sim second on any link, whatever SET_MESSAGE_INTERVAL "
+        "or REQUEST_DATA_STREAM asks (accepted all the same): a radio-limited or busy autopilot",
+    )
     p.set_defaults(func=run_command)
 
 
@@ -115,6 +137,13 @@ def _check_args(args: argparse.Namespace) -> None:
         raise UserError(f"--video-port {args.video_port}: must be 0-65535 (or -1 for none)")
     if not 1 <= args.jpeg_quality <= 100:
         raise UserError(f"--jpeg-quality {args.jpeg_quality}: must be 1-100")
+    from infotrack.rtp_video import parse_rtp_url
+
+    for url in args.video_out or []:
+        parse_rtp_url(url)
+    cap = args.max_telemetry_hz
+    if cap is not None and not (math.isfinite(cap) and 0.1 <= cap <= 1000.0):
+        raise UserError(f"--max-telemetry-hz {cap}: must be between 0.1 and 1000")
 
 
 class _StopFlag:
@@ -144,7 +173,7 @@ def run_command(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise UserError(f"--out {out}: cannot create: {exc.strerror}") from None
 
-    want_frames = args.video_port >= 0 or args.record
+    want_frames = args.video_port >= 0 or args.record or bool(args.video_out)
     sim = Simulation(scenario, vehicle=args.vehicle, camera="rendered" if want_frames else "none")
     seed = scenario.seed if args.seed is None else args.seed
     sim.reset(seed=seed)
@@ -158,7 +187,12 @@ def run_command(args: argparse.Namespace) -> int:
     recorder = VideoRecorder(out, scenario.rates.camera_hz) if args.record else None
     endpoint = None
     frames = None
+    outs: list = []
     try:
+        # the RTP outputs and their SDP files exist before the first heartbeat goes out, so a
+        # companion that starts on the heartbeat finds them
+        for i, url in enumerate(args.video_out or []):
+            outs.append(_open_video_out(url, scenario, out / _sdp_name(i)))
         endpoint = MavlinkEndpoint(
             sim,
             scenario.home,
@@ -167,6 +201,7 @@ def run_command(args: argparse.Namespace) -> int:
             signing_key=key,
             loiter_radius_m=scenario.autopilot.loiter_radius_m,
             max_roll_deg=math.degrees(scenario.autopilot.roll_limit_rad),
+            max_telemetry_hz=args.max_telemetry_hz,
         )
         if args.video_port >= 0:
             frames = FrameServer(
@@ -175,12 +210,15 @@ def run_command(args: argparse.Namespace) -> int:
         ready = {
             "mavlink": [link.url for link in endpoint.links],
             "video": None if frames is None else f"tcp:127.0.0.1:{frames.port}",
+            "video_out": [{"url": o.url, "sdp": str(o.sdp_path)} for o in outs],
             "out": str(out),
         }
         (out / "endpoints.json").write_text(json.dumps(ready) + "\n", encoding="utf-8")
         print(f"flightsim run: ready {json.dumps(ready)}", flush=True)
-        pacing = _loop(args, sim, endpoint, frames, recorder, truth, truth_record, stop)
+        pacing = _loop(args, sim, endpoint, frames, outs, recorder, truth, truth_record, stop)
     finally:
+        for o in outs:
+            o.close()
         if frames is not None:
             frames.close()
         if endpoint is not None:
@@ -190,6 +228,7 @@ def run_command(args: argparse.Namespace) -> int:
         if recorder is not None:
             recorder.close()
     summary = _summary(args, scenario, seed, sim, endpoint, frames, recorder, pacing)
+    summary["video_out"] = [o.stats() for o in outs]
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
     log.info(
         "stopped at sim %.1f s; speedup %.3f (asked %.3g)",
@@ -200,7 +239,18 @@ def run_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def _loop(args, sim, endpoint, frames, recorder, truth, truth_record, stop) -> dict[str, Any]:
+def _sdp_name(i: int) -> str:
+    return "stream.sdp" if i == 0 else f"stream-{i + 1}.sdp"
+
+
+def _open_video_out(url: str, scenario, sdp_path: Path):
+    from flightsim.rtp_out import RtpVideoOut
+
+    cam = scenario.camera
+    return RtpVideoOut(url, cam.width, cam.height, scenario.rates.camera_hz, sdp_path)
+
+
+def _loop(args, sim, endpoint, frames, outs, recorder, truth, truth_record, stop) -> dict:
     """Tick, serve, publish, record, pace; returns the pacing figures."""
     k = float(args.speedup)
     sim_t0 = sim.time_s
@@ -226,6 +276,8 @@ def _loop(args, sim, endpoint, frames, recorder, truth, truth_record, stop) -> d
                 continue
             if frames is not None:
                 frames.publish(fr.seq, fr.time_s, fr.image)
+            for o in outs:
+                o.publish(fr.seq, fr.time_s, fr.image)
             if recorder is not None:
                 recorder.write(fr.seq, fr.time_s, fr.image)
         ap = sim.autopilot
@@ -274,6 +326,7 @@ def _summary(args, scenario, seed, sim, endpoint, frames, recorder, pacing) -> d
         "scenario": str(scenario.path),
         "seed": seed,
         "vehicle": args.vehicle,
+        "max_telemetry_hz": args.max_telemetry_hz,
         "pacing": pacing,
         "mavlink": {
             "links": [link.url for link in endpoint.links],

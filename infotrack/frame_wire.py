@@ -29,6 +29,9 @@ MAGIC = b"IFRM"
 VERSION = 1
 HEADER = struct.Struct("<4sBBHIQHHI")
 ENCODINGS = {"raw": 0, "jpeg": 1}
+MAX_SIDE = 8192  # pixels (the camera config's limit): a larger frame header is not a header
+JPEG_SLACK = 65536  # bytes a JPEG may take beyond the raw image's size (markers, tables)
+RECV_CHUNK = 1 << 20  # bytes asked of the socket at once (recv allocates what it is asked)
 
 
 @dataclass(frozen=True)
@@ -54,10 +57,18 @@ def pack_header(
 
 
 def unpack_header(data: bytes) -> FrameHeader:
-    """Parse a header; ValueError on a wrong magic or version."""
+    """Parse a header; ValueError on a wrong magic or version, or a size no frame of the
+    announced dimensions has (a corrupt or hostile size would otherwise make the reader swallow
+    gigabytes of the stream as one payload)."""
     magic, version, enc, hsize, seq, ts, w, h, size = HEADER.unpack(data[: HEADER.size])
     if magic != MAGIC or version != VERSION or hsize < HEADER.size:
         raise ValueError(f"not a frame header (magic {magic!r}, version {version})")
+    if not (0 < w <= MAX_SIDE and 0 < h <= MAX_SIDE):
+        raise ValueError(f"frame header: {w} x {h} pixels (at most {MAX_SIDE} a side)")
+    raw_size = w * h * 3
+    limit = raw_size if enc == ENCODINGS["raw"] else raw_size + JPEG_SLACK
+    if not 0 < size <= limit:
+        raise ValueError(f"frame header: {size} payload bytes for {w} x {h} (at most {limit})")
     return FrameHeader(seq, ts, enc, w, h, size, hsize)
 
 
@@ -100,7 +111,7 @@ def decode_payload(header: FrameHeader, payload: bytes) -> np.ndarray:
 def recv_exact(sock: socket.socket, n: int) -> bytes:
     chunks = bytearray()
     while len(chunks) < n:
-        chunk = sock.recv(n - len(chunks))
+        chunk = sock.recv(min(n - len(chunks), RECV_CHUNK))
         if not chunk:
             raise ConnectionError("frame stream closed")
         chunks += chunk
@@ -113,3 +124,15 @@ def read_frame(sock: socket.socket) -> tuple[FrameHeader, np.ndarray]:
     if header.header_size > HEADER.size:
         recv_exact(sock, header.header_size - HEADER.size)
     return header, decode_payload(header, recv_exact(sock, header.payload_size))
+
+
+def read_frame_timed(sock: socket.socket) -> tuple[FrameHeader, np.ndarray, float]:
+    """``read_frame`` plus the local monotonic time its bytes had all arrived (before decoding)."""
+    import time
+
+    header = unpack_header(recv_exact(sock, HEADER.size))
+    if header.header_size > HEADER.size:
+        recv_exact(sock, header.header_size - HEADER.size)
+    payload = recv_exact(sock, header.payload_size)
+    arrival = time.monotonic()
+    return header, decode_payload(header, payload), arrival

@@ -1,7 +1,9 @@
 """`make demo`: the bundled simulator and the companion as two real processes over 127.0.0.1.
 
-Starts `flightsim run configs/scenarios/demo.toml` (MAVLink on UDP, frames on TCP) and
-`companion run --connect udpin:... --video sim://... --engage`, flies ``duration`` seconds of sim
+Starts `flightsim run configs/scenarios/demo.toml` (MAVLink on UDP, the camera as H.264 over
+RTP/UDP, as a camera on a real aircraft sends it) and `companion run --connect udpin:...
+--video rtp://... --engage` (``video="sim"``: the private TCP frame stream, ``--video sim://``,
+instead), flies ``duration`` seconds of sim
 time at ``speedup``, stops both by PID with bounded waits, scores the companion's estimates against
 the simulator's truth.jsonl and writes ``out/demo/summary.json`` beside the plots, the overlay
 video and both tlogs.
@@ -27,6 +29,10 @@ from infotrack.runlog import make_run_dir, versions, write_json
 
 SCENARIO = SCENARIOS_DIR / "demo.toml"
 DEMO_WEB_PORT = 8765  # the demo's live view, http://127.0.0.1:8765/
+VIDEO_PATHS = {
+    "rtp": "H.264 over RTP/UDP (flightsim --video-out, companion --video rtp://)",
+    "sim": "the private TCP frame stream (companion --video sim://)",
+}
 
 
 def free_port(kind: int) -> int:
@@ -83,12 +89,24 @@ def run_demo(
     scenario: Path,
     seed: int,
     web: int | None = DEMO_WEB_PORT,
+    video: str = "rtp",
 ) -> dict:
-    """Fly the demo; ``web``: serve the companion's web view on this port (None: no view)."""
+    """Fly the demo; ``web``: serve the companion's web view on this port (None: no view);
+    ``video``: "rtp" (H.264 over RTP/UDP) or "sim" (the private TCP frame stream)."""
+    if video not in VIDEO_PATHS:
+        raise UserError(f"--video {video}: expected one of {', '.join(VIDEO_PATHS)}")
     out = make_run_dir(out)
     for sub in ("sim", "companion"):
         shutil.rmtree(out / sub, ignore_errors=True)
-    mav_port, video_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
+    mav_port = free_port(socket.SOCK_DGRAM)
+    if video == "rtp":
+        video_port = free_port(socket.SOCK_DGRAM)
+        comp_video = f"rtp://127.0.0.1:{video_port}"
+        sim_video = ["--video-port", "-1", "--video-out", comp_video]
+    else:
+        video_port = free_port(socket.SOCK_STREAM)
+        comp_video = f"sim://127.0.0.1:{video_port}"
+        sim_video = ["--video-port", str(video_port)]
     web_args: list[str] = []
     if web is not None:
         port = web_port(web) if web else free_port(socket.SOCK_STREAM)
@@ -107,7 +125,7 @@ def run_demo(
             "--connect",
             f"udpin:127.0.0.1:{mav_port}",
             "--video",
-            f"sim://127.0.0.1:{video_port}",
+            comp_video,
             "--config",
             str(scenario),
             "--engage",
@@ -140,8 +158,7 @@ def run_demo(
                 str(out / "sim"),
                 "--mavlink",
                 f"udpout:127.0.0.1:{mav_port}",
-                "--video-port",
-                str(video_port),
+                *sim_video,
                 "--seed",
                 str(seed),
             ],
@@ -164,14 +181,23 @@ def run_demo(
         if sim is not None:
             sim.stop()
     wall_s = time.monotonic() - wall0
-    return summarise(out, scenario, duration_s, speedup, seed, wall_s)
+    return summarise(out, scenario, duration_s, speedup, seed, wall_s, video)
 
 
 def summarise(
-    out: Path, scenario: Path, duration_s: float, speedup: float, seed: int, wall_s: float
+    out: Path,
+    scenario: Path,
+    duration_s: float,
+    speedup: float,
+    seed: int,
+    wall_s: float,
+    video: str = "rtp",
 ) -> dict:
     cfg = load_companion_config(scenario)
     comp = json.loads((out / "companion" / "summary.json").read_text())
+    sim_summary = out / "sim" / "summary.json"
+    sim = json.loads(sim_summary.read_text()) if sim_summary.is_file() else {}
+    sent = (sim.get("video_out") or [None])[0] if video == "rtp" else sim.get("frames")
     steps = read_jsonl(out / "companion" / "steps.jsonl")
     truth = read_jsonl(out / "sim" / "truth.jsonl")
     score = score_run(steps, truth, cfg.camera)
@@ -184,12 +210,17 @@ def summarise(
         ),
         "seed": seed,
         "speedup": speedup,
+        "video": VIDEO_PATHS[video],
         "sim_duration_s": comp["autopilot_time_s"],
         "requested_duration_s": duration_s,
         "wall_s": wall_s,
         "detections": comp["detections"],
         "frames_processed": comp["frames_processed"],
         "frames_dropped": comp["frames_dropped"],
+        "frames_corrupt": comp.get("frames_corrupt"),
+        # frames the simulator rendered but did not send (its encoder queue was full)
+        "frames_dropped_by_sender": None if sent is None else sent.get("dropped"),
+        "video_counters": comp.get("video_counters"),
         "time_to_first_detection_s": comp["time_to_first_detection_s"],
         "fraction_time_target_in_footprint": score["fraction_time_target_in_footprint"],
         "rms_position_error_m_after_acquisition": score["rms_position_error_m_after_acquisition"],
@@ -248,11 +279,24 @@ def main(argv: list[str] | None = None) -> int:
         help=f"port of the live web view on 127.0.0.1 (default {DEMO_WEB_PORT}, or any free one "
         "if taken; 0: any free port; -1: no view)",
     )
+    p.add_argument(
+        "--video",
+        choices=tuple(VIDEO_PATHS),
+        default="rtp",
+        help="the camera's path: rtp (H.264 over RTP/UDP, as on a real aircraft; default) or "
+        "sim (the private TCP frame stream of the lockstep experiments)",
+    )
     args = p.parse_args(argv)
     web = None if args.web_port < 0 else args.web_port
     try:
         s = run_demo(
-            Path(args.out), args.duration, args.speedup, Path(args.scenario), args.seed, web
+            Path(args.out),
+            args.duration,
+            args.speedup,
+            Path(args.scenario),
+            args.seed,
+            web,
+            args.video,
         )
     except UserError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -267,6 +311,7 @@ def main(argv: list[str] | None = None) -> int:
         "setpoint_rate_hz",
         "plan_ms_p50",
         "frame_to_update_ms_p95",
+        "frames_dropped",
     )
     cal = s.get("calibration") or {}
     rows = [(k, s[k]) for k in keys]

@@ -15,12 +15,15 @@ import math
 import signal
 import threading
 import time
+from array import array
 from collections import Counter
 
 import numpy as np
 
 from companion.link.engagement import Engagement, SpeedCommandGate
 from companion.link.mavlink_link import AutopilotLink
+from companion.live.checkpoint import LiveCheckpoints, add_checkpoint_arguments
+from companion.live.history import PlanLog, TrackLog
 from companion.live.planner_worker import PlannerWorker, PlanRequest, PlanResult
 from companion.pipeline.builders import (
     build_filter,
@@ -39,7 +42,14 @@ from infotrack.bundled import SCENARIOS_DIR, resolve_bundled
 from infotrack.config import UserError
 from infotrack.geodesy import Home, ned_to_geodetic
 from infotrack.mavlink.signing import load_signing_key
-from infotrack.runlog import JsonlWriter, make_run_dir, versions, write_json
+from infotrack.runlog import (
+    GuardedVideo,
+    JsonlWriter,
+    SummaryReserve,
+    lost_writes,
+    make_run_dir,
+    versions,
+)
 
 log = logging.getLogger(__name__)
 DO_SET_MODE = 176  # MAV_CMD_DO_SET_MODE
@@ -57,7 +67,9 @@ class LiveRun:
     def __init__(self, args: argparse.Namespace, cfg: CompanionConfig) -> None:
         self.args = args
         self.cfg = cfg
+        self.checkpoints = LiveCheckpoints(args, cfg)  # a bad --resume: refused first
         self.out = make_run_dir(args.out)
+        self.summary_reserve = SummaryReserve(self.out)  # the summary lands on a full disk too
         self.stop = threading.Event()
         self._stop_commanding = threading.Event()
         self.counters: Counter = Counter()
@@ -74,8 +86,9 @@ class LiveRun:
             telemetry_hz=lk["telemetry_hz"],
             signing_key=key,
             tlog_path=self.out / "companion.tlog",
+            max_pose_gap_s=lk["max_pose_gap_s"],
+            pose_wait_s=lk["pose_wait_s"],  # both raised by the link when telemetry is slow
         )
-        self.link.poses.max_gap_s = lk["max_pose_gap_s"]
         self.motion = build_motion(cfg)
         self.sensor = build_sensor(cfg)
         self.tracker = FrameTracker(
@@ -98,11 +111,11 @@ class LiveRun:
         self._speed_refusal_seen: float | None = None
         self.airspeed_cmd: float | None = None  # set by the main loop, sent by the commander
         self.airspeed_sent: list[tuple[float, float]] = []
-        self.frame_to_update_ms: list[float] = []
-        self.plan_ms: list[float] = []
-        self.setpoint_times: list[float] = []
-        self.track: list[dict] = []
-        self.plans: list[dict] = []
+        self.frame_to_update_ms = array("d")  # compact: these grow with the flight
+        self.plan_ms = array("d")
+        self.setpoint_times = array("d")
+        self.track = TrackLog()
+        self.plans = PlanLog()
         self.video = None
         self.home: Home | None = None
         self.view = None  # the live web view (--web)
@@ -125,17 +138,17 @@ class LiveRun:
         log.info("tracking: %s -> %s (%s)", self.args.video, self.out, self.link.profile.name)
 
     def _open_overlay(self) -> None:
-        import cv2
+        from infotrack.video_files import open_mp4_writer
 
         cam = self.cfg.camera
         fps = self.cfg.camera_rate_hz
         path = str(self.out / "overlay.mp4")
-        self.video = cv2.VideoWriter(
-            path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (cam.width, cam.height)
-        )
-        if not self.video.isOpened():
+        # H.264 (a browser plays it); ultrafast: it is written on the frame path
+        writer = open_mp4_writer(path, fps, (cam.width, cam.height), preset="ultrafast")
+        if not writer.isOpened():
             log.warning("%s: cannot open the overlay video writer", path)
-            self.video = None
+            return
+        self.video = GuardedVideo(writer, path)  # a full disk loses frames (counted), not the run
 
     # -- per frame ----------------------------------------------------------------------
     def _process(self, frame: VideoFrame, received_s: float) -> None:
@@ -251,6 +264,8 @@ class LiveRun:
         for res in self.planner.poll():
             self.plan = res
             self.plan_ms.append(res.plan_ms)
+            if res.summary.get("evaluated", {}).get("deadline_hit"):
+                self.counters["plans_cut_by_deadline"] += 1  # anytime: a worse plan, on time
             rec = {
                 "kind": "plan",
                 "time_s": res.time_s,
@@ -326,16 +341,17 @@ class LiveRun:
     def _command_loop(self) -> None:
         """Engagement and setpoint streaming on their own thread: frame processing and planning
         never delay a setpoint or the reaction to a silent autopilot. Setpoints are due by the
-        autopilot's clock (the newest telemetry stamp), so a sped-up sim gets them per sim second.
-        """
+        autopilot's clock (``StampClock``: its stamps, run on between samples): per sim second in
+        a sped-up sim, and at their own rate over slow telemetry."""
         sp_period = 1.0 / self.cfg.link["setpoint_hz"]
-        next_sp = -math.inf
-        while not self._stop_commanding.wait(0.02):
-            latest = self.link.poses.latest_time()
+        next_sp, wait = -math.inf, 0.02
+        while not self._stop_commanding.wait(wait):
+            latest = self.link.autopilot_time_now()
             due = latest is not None and latest >= next_sp and self.link.alive()
             self._engage_step(latest if due else None)
-            if due:
-                next_sp = max(next_sp + sp_period, latest)
+            if due:  # a late one is made up by the next (up to a period late), not lost
+                next_sp = max(next_sp + sp_period, latest - sp_period)
+            wait = self.link.stamp_clock.wait_s(next_sp, 0.02)
 
     # -- main loop ------------------------------------------------------------------------
     def run(self) -> dict:
@@ -354,19 +370,20 @@ class LiveRun:
         return self._finish(t_start, wall0)
 
     def _loop(self, pending: list, dt: float, pub_period: float) -> float | None:
-        lk = self.cfg.link
         t_start = None
         next_plan = next_pub = -math.inf
         while not self.stop.is_set():
             frame = self.source.read(timeout=0.01)
-            if frame is not None:
-                pending.append((frame, time.monotonic()))
+            if frame is not None:  # latency counted from the frame's arrival, before its decode
+                arrived = frame.received_s if frame.received_s is not None else time.monotonic()
+                pending.append((frame, arrived))
             latest = self.link.poses.latest_time()
+            self.checkpoints.step(self, latest, pending)
             keep = []
             for fr, recv in pending:
                 if latest is not None and latest >= fr.time_s:
                     self._process(fr, recv)
-                elif time.monotonic() - recv > lk["pose_wait_s"]:
+                elif time.monotonic() - recv > self.link.pose_wait_s:
                     self.counters["frames_no_pose"] += 1
                 else:
                     keep.append((fr, recv))
@@ -395,9 +412,10 @@ class LiveRun:
             if mode is not None:
                 self.link.set_mode(*mode)
                 time.sleep(0.2)
+        self.checkpoints.close(self)
         latest = self.link.poses.latest_time()
         summary = self.summary(t_start, latest, time.monotonic() - wall0, mode is not None)
-        write_json(self.out / "summary.json", summary)
+        self.summary_reserve.write(self.out / "summary.json", summary)  # else on stdout
         return summary
 
     def summary(self, t_start, latest, wall_s: float, handed_back: bool) -> dict:
@@ -424,9 +442,12 @@ class LiveRun:
             "wall_s": wall_s,
             "frames_received": src["received"],
             "frames_processed": self.tracker.counters["frames"],
-            "frames_dropped": src["dropped"] + src["lost"] + self.counters["frames_no_pose"],
-            "frames_corrupt": src["corrupt"],
+            # queue overflow, lost (private stream), unused after an RTP loss, without a pose
+            "frames_dropped": sum(src[k] for k in ("dropped", "lost", "frames_corrupt"))
+            + self.counters["frames_no_pose"],
+            "frames_corrupt": src["corrupt"] + src["frames_corrupt"],
             "frames_no_pose": self.counters["frames_no_pose"],
+            "frames_wrong_size": self.tracker.counters["wrong_size"],  # not the camera's size
             "detections": self.tracker.counters["detections"],
             "reseeds": self.tracker.counters["reseeds"],
             "filter_recoveries": dict(self.tracker.pf.recoveries),
@@ -460,8 +481,11 @@ class LiveRun:
             "frame_to_update_ms_p50": percentile(self.frame_to_update_ms, 50),
             "frame_to_update_ms_p95": percentile(self.frame_to_update_ms, 95),
             "link_counters": dict(self.link.status.counters),
+            "telemetry_rates": self.link.rate_report(),
             "video_counters": dict(src),
             "counters": dict(self.counters),
+            **self.checkpoints.summary(),
+            "lost_writes": lost_writes(self.steps.file, self.link.tlog, self.video),
             "planner_failures": self.planner.failures if self.planner else 0,
             "planner_restarts": self.planner.restarts if self.planner else 0,
             "web_view": self.view.summary() if self.view is not None else None,
@@ -485,6 +509,7 @@ class LiveRun:
             self.video.release()
         self.steps.close()
         self.link.close()
+        self.summary_reserve.release()  # a run that ended before its summary leaves no reserve
 
     def plots(self) -> None:
         from companion.pipeline.calibration_plot import plot_live_calibration
@@ -495,6 +520,8 @@ class LiveRun:
             plot_live_calibration(self.out, self.track, self.plans, self.cfg.planner)
         except ImportError:
             log.warning("matplotlib not installed: no plots (pip install infotrack[plot])")
+        except OSError as exc:  # a full disk: the summary was written (its room was kept)
+            log.warning("%s: plots not written (%s)", self.out, exc.strerror or exc)
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -536,7 +563,11 @@ def add_parser(sub) -> None:
         "--connect", required=True, help="pymavlink connection string, e.g. udpin:127.0.0.1:14550"
     )
     p.add_argument(
-        "--video", required=True, help="sim://HOST:PORT, device index, /dev/videoN, URL or file"
+        "--video",
+        required=True,
+        help="rtp://HOST:PORT or FILE.sdp (H.264 over RTP), sim://HOST:PORT (the simulator's "
+        "private stream), udp:// or rtsp:// URL, device index, /dev/videoN, a GStreamer "
+        "pipeline (with '!'; needs an OpenCV built with GStreamer) or a video file",
     )
     p.add_argument(
         "--config",
@@ -553,6 +584,7 @@ def add_parser(sub) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the filter and planner")
     p.add_argument("--no-overlay", action="store_true", help="do not write overlay.mp4")
     add_web_arguments(p, live=True)
+    add_checkpoint_arguments(p)
 
     def func(args: argparse.Namespace) -> int:
         if args.out is None:

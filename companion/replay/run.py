@@ -38,6 +38,7 @@ from companion.replay.inputs import (
     read_telemetry,
     start_rate_times,
 )
+from companion.replay.reboots import frame_epochs
 from companion.web.options import add_web_arguments, open_web_view
 from infotrack.bundled import SCENARIOS_DIR, resolve_bundled
 from infotrack.config import UserError
@@ -116,12 +117,13 @@ class Replay:
         self.telemetry = read_telemetry(args.telemetry)
         self.warnings += self.telemetry.warnings
         self.home, self.home_source = self.telemetry.resolve_home(cfg.home)
-        self.poses, self.jumps, self.pose_counts = self.telemetry.pose_history(
+        self.poses, self.jumps, self.pose_counts, self.boots = self.telemetry.pose_history(
             self.home, self.max_gap_s
         )
         self.video = VideoReader(args.video)
         self.frames = self._frame_times()
         self.warnings += list(self.frames.warnings)
+        self._map_reboots()
         self.out = make_run_dir(args.out)
         self.seed = int(args.seed)
         pf_ss = np.random.SeedSequence(self.seed).spawn(3)[0]  # the stream `companion run` uses
@@ -164,13 +166,33 @@ class Replay:
             log.info("frame times from %s", frames)
         return read_frames_csv(frames, a.offset)
 
+    def _map_reboots(self) -> None:
+        """Frames-file epochs onto the telemetry's boots (``companion/replay/reboots.py``)."""
+        b, path = self.boots, self.telemetry.path
+        for r in b.reboots:
+            self._warn(
+                f"telemetry {path}: autopilot reboot (boot clock {r['before_s']:.2f} s -> "
+                f"{r['after_s']:.2f} s in both streams): boot {r['boot']} continues the replay "
+                f"clock {r['shift_s']:+.2f} s on (gap {r['gap_from']})"
+            )
+        if self.frames.times_s is None:
+            return
+        b.frame_epochs = frame_epochs(self.frames.times_s)
+        b.frame_restarts = int(b.frame_epochs[-1]) if len(b.frame_epochs) else 0
+        if b.frame_restarts != b.count:
+            self._warn(
+                f"{self.frames.source}: its clock restarts {b.frame_restarts} time(s), the "
+                f"telemetry's {b.count}: frame boots go with telemetry boots in order (any "
+                "beyond the last telemetry boot with that one)"
+            )
+
     def _warn(self, msg: str) -> None:
         self.warnings.append(msg)
         log.warning("%s", msg)
 
     # -- per frame ----------------------------------------------------------------------
     def _skip_reason(self, t: float) -> str:
-        span = self.telemetry.span_s()
+        span = self.boots.span_s
         if span is None or t < span[0]:
             return "frames_before_log"
         if t > span[1] + self.max_gap_s:
@@ -199,6 +221,7 @@ class Replay:
             engagement="replay",
             frame_to_update_ms=latency,
         )
+        rec["boot"], rec["boot_time_s"] = self.boots.frame_epoch(i) + 1, self.frames.time_of(i)
         self.steps.write(rec)
         self.update_ms.append(res.update_ms)
         self.track.append(
@@ -245,13 +268,11 @@ class Replay:
         self.fig_raw_title = f"raw frame with the detection, t = {res.time_s:.1f} s"
 
     def _open_overlay(self, fps: float) -> None:
-        import cv2
+        from infotrack.video_files import open_mp4_writer
 
         cam = self.cfg.camera
         path = str(self.out / "overlay.mp4")
-        writer = cv2.VideoWriter(
-            path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (cam.width, cam.height)
-        )
+        writer = open_mp4_writer(path, fps, (cam.width, cam.height))
         if not writer.isOpened():
             self._warn(f"{path}: cannot open the overlay video writer")
             return
@@ -283,6 +304,7 @@ class Replay:
                 if t is None:
                     stopped_by_frames_file = True
                     break
+                t = self.boots.frame_time(i, t)  # on the replay clock, across reboots
                 self.counters["frames_read"] += 1
                 if t_first is None:
                     t_first = t
@@ -338,7 +360,7 @@ class Replay:
                     f"video {self.video.path}: truncated or unreadable after frame {read} of the "
                     f"{self.video.announced} its container announces"
                 )
-        span = self.telemetry.span_s()
+        span = self.boots.span_s
         for key, text in (
             ("frames_after_log", f"ends at t = {span[1]:.2f} s: {{n}} later frame(s) skipped "
              "(video longer than the log)"),
@@ -364,7 +386,7 @@ class Replay:
         tc = self.tracker.counters
         processed = tc["frames"]
         if processed == 0:
-            span = self.telemetry.span_s()
+            span = self.boots.span_s
             first = self.frames.time_of(0)
             raise UserError(
                 f"no frame was processed: {self.counters['frames_read']} frame(s) read from "
@@ -400,7 +422,10 @@ class Replay:
             "home": vars(self.home),
             "home_source": self.home_source,
             "max_pose_gap_s": self.max_gap_s,
-            "telemetry_span_s": self.telemetry.span_s(),
+            "telemetry_span_s": self.boots.span_s,
+            "reboots": self.boots.count,
+            "boots": self.boots.reboots,
+            "frame_clock_restarts": self.boots.frame_restarts,
             "telemetry_counts": dict(self.telemetry.counters) | self.pose_counts,
             "timestamp_jumps": [j.to_dict() for j in self.jumps[:MAX_JUMPS_LISTED]],
             "timestamp_jumps_total": len(self.jumps),

@@ -1,4 +1,4 @@
-"""Frame sources for the live loop: the flightsim frame stream and any OpenCV source.
+"""Frame sources for the live loop: RTP/H.264, the flightsim frame stream and any OpenCV source.
 
 Every source yields ``VideoFrame``s stamped on the autopilot's boot clock. A reader thread fills a
 small bounded queue; when the consumer falls behind, the oldest queued frame is dropped and counted.
@@ -9,80 +9,13 @@ observations (only frames actually looked at remove probability from the footpri
 from __future__ import annotations
 
 import logging
-import queue
-import threading
 import time
-from collections import Counter
 from collections.abc import Callable
-from dataclasses import dataclass
 
-import numpy as np
-
+from companion.video.base import FrameSource, VideoFrame
 from infotrack.config import UserError
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class VideoFrame:
-    """One image with its capture time on the autopilot clock (s) and its sequence number."""
-
-    seq: int
-    time_s: float
-    image: np.ndarray
-
-
-class FrameSource:
-    """Base: a reader thread pushes frames into a bounded queue; ``read`` pops them."""
-
-    name = "source"
-
-    def __init__(self, queue_size: int = 4) -> None:
-        self._queue: queue.Queue[VideoFrame] = queue.Queue(maxsize=queue_size)
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
-        self.counters: Counter = Counter()
-        self.last_frame_local: float | None = None
-
-    def start(self) -> FrameSource:
-        self._thread = threading.Thread(target=self._run_guarded, name=self.name, daemon=True)
-        self._thread.start()
-        return self
-
-    def _run_guarded(self) -> None:
-        try:
-            self._run()
-        except Exception as exc:  # a reader must never take the process down
-            self.counters["reader_failures"] += 1
-            log.warning("%s reader stopped: %s", self.name, exc)
-
-    def _run(self) -> None:  # pragma: no cover - subclasses implement
-        raise NotImplementedError
-
-    def _push(self, frame: VideoFrame) -> None:
-        self.counters["received"] += 1
-        self.last_frame_local = time.monotonic()
-        while True:
-            try:
-                self._queue.put_nowait(frame)
-                return
-            except queue.Full:
-                try:
-                    self._queue.get_nowait()
-                    self.counters["dropped"] += 1
-                except queue.Empty:
-                    pass
-
-    def read(self, timeout: float = 0.1) -> VideoFrame | None:
-        try:
-            return self._queue.get(timeout=timeout)
-        except queue.Empty:
-            return None
-
-    def close(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
 
 
 class OpenCVSource(FrameSource):
@@ -102,6 +35,7 @@ class OpenCVSource(FrameSource):
         latency_s: float = 0.0,
         pace_files: bool = True,
         queue_size: int = 4,
+        backend: str | None = None,
     ) -> None:
         super().__init__(queue_size)
         import cv2
@@ -110,11 +44,26 @@ class OpenCVSource(FrameSource):
         self.to_boot = to_boot
         self.latency_s = float(latency_s)
         target: int | str = int(uri) if uri.isdigit() else uri
-        self._cap = cv2.VideoCapture(target)
+        if backend == "gstreamer":
+            if not gstreamer_available():
+                raise UserError(
+                    f"--video {uri!r}: a GStreamer pipeline, but this OpenCV has no GStreamer "
+                    "backend (pip's opencv-python-headless has none): install an OpenCV built "
+                    "with GStreamer, or end the pipeline in rtph264pay ! udpsink and read it "
+                    "with --video rtp://HOST:PORT"
+                )
+            self._cap = cv2.VideoCapture(uri, cv2.CAP_GSTREAMER)
+        else:
+            self._cap = cv2.VideoCapture(target)
         if not self._cap.isOpened():
             raise UserError(f"--video {uri}: OpenCV cannot open this source")
         fps = self._cap.get(cv2.CAP_PROP_FPS)
-        is_file = not uri.isdigit() and "://" not in uri and not uri.startswith("/dev/")
+        is_file = (
+            backend is None
+            and not uri.isdigit()
+            and "://" not in uri
+            and not uri.startswith("/dev/")
+        )
         self._period = (1.0 / fps) if (pace_files and is_file and fps and fps > 0) else 0.0
 
     def _run(self) -> None:
@@ -134,7 +83,7 @@ class OpenCVSource(FrameSource):
             if boot is None:
                 self.counters["unstamped"] += 1
                 continue
-            self._push(VideoFrame(seq, boot, image))
+            self._push(VideoFrame(seq, boot, image, received_s=arrival))
             if self._period:
                 next_t += self._period
                 self._stop.wait(max(0.0, next_t - time.monotonic()))
@@ -194,7 +143,7 @@ class SimStreamSource(FrameSource):
     def _run(self) -> None:
         import socket
 
-        from infotrack.frame_wire import FrameDecodeError, read_frame
+        from infotrack.frame_wire import FrameDecodeError, read_frame_timed
 
         while not self._stop.is_set():
             if self._sock is None:
@@ -206,7 +155,7 @@ class SimStreamSource(FrameSource):
                     self._stop.wait(self.retry_s)
                     continue
             try:
-                header, image = read_frame(self._sock)
+                header, image, arrival = read_frame_timed(self._sock)
             except FrameDecodeError as exc:
                 self.counters["corrupt"] += 1  # framing intact: skip it, keep the connection
                 self._last_seq = exc.header.seq
@@ -221,7 +170,9 @@ class SimStreamSource(FrameSource):
             if self._last_seq is not None and header.seq > self._last_seq + 1:
                 self.counters["lost"] += header.seq - self._last_seq - 1
             self._last_seq = header.seq
-            self._push(VideoFrame(header.seq, header.timestamp_us * 1e-6, image))
+            self._push(
+                VideoFrame(header.seq, header.timestamp_us * 1e-6, image, received_s=arrival)
+            )
 
     def _drop_connection(self) -> None:
         sock, self._sock = self._sock, None  # the reader and close() may both get here
@@ -245,7 +196,32 @@ class SimStreamSource(FrameSource):
 def open_source(
     uri: str, to_boot: Callable[[float], float | None], latency_s: float = 0.0
 ) -> FrameSource:
-    """``sim://HOST:PORT`` or anything OpenCV opens (index, /dev/videoN, URL, file)."""
+    """The source ``--video`` names.
+
+    - ``rtp://HOST:PORT`` or ``FILE.sdp``: H.264 over RTP (``companion.video.rtp``);
+    - ``sim://HOST:PORT``: the flightsim private frame stream (exact lockstep use);
+    - a string with ``!`` in it: a GStreamer pipeline ending in ``appsink``, when this OpenCV has
+      the GStreamer backend (pip's opencv-python-headless does not: then one clear error);
+    - anything else OpenCV (its FFmpeg backend) opens: ``udp://`` (MPEG-TS), ``rtsp://``,
+      ``http://``, a device index or ``/dev/videoN``, a file.
+    """
+    from companion.video.rtp import RtpSource, is_rtp_uri
+
     if uri.startswith("sim://"):
         return SimStreamSource.from_uri(uri)
+    if is_rtp_uri(uri):
+        return RtpSource.from_uri(uri, to_boot, latency_s)
+    if "!" in uri:
+        return OpenCVSource(uri, to_boot, latency_s, backend="gstreamer")
     return OpenCVSource(uri, to_boot, latency_s)
+
+
+def gstreamer_available() -> bool:
+    """Whether this OpenCV build has the GStreamer backend."""
+    import cv2
+
+    info = cv2.getBuildInformation()
+    for line in info.splitlines():
+        if line.strip().startswith("GStreamer:"):
+            return line.split(":", 1)[1].strip().upper().startswith("YES")
+    return False
