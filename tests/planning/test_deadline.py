@@ -157,9 +157,12 @@ def test_the_companion_deadline_stops_before_a_unit_that_would_end_late():
 
 
 def test_the_companion_plans_against_half_its_control_period_by_default():
-    cfg = load_companion_config(ROOT / "configs" / "scenarios" / "demo.toml")
+    cfg = companion_config({})
     assert cfg.planner["deadline_ms"] == 0.0
     assert cfg.plan_deadline_s == pytest.approx(0.5 * cfg.planner["dt_s"])
+    # the demo's heavier plan gets more of its period, still less than all of it
+    demo = load_companion_config(ROOT / "configs" / "scenarios" / "demo.toml")
+    assert 0.5 * demo.planner["dt_s"] < demo.plan_deadline_s < demo.planner["dt_s"]
     assert companion_config({"planner": {"deadline_ms": 250.0}}).plan_deadline_s == 0.25
     with pytest.raises(ConfigError, match=r"planner\.deadline_ms"):
         companion_config({"planner": {"deadline_ms": -5.0}})

@@ -120,5 +120,6 @@ def test_the_view_in_a_browser_shows_the_flight(sitl, tmp_path):
     assert rc == 0, comp.log()
     summary = json.loads((comp.out / "summary.json").read_text())
     assert summary["web_view"]["url"] == url
-    assert summary["web_view"]["frames_published"] >= 100
+    # every frame the companion processed went to the view (the hand-off never skips one)
+    assert summary["web_view"]["frames_published"] == summary["frames_processed"] > 0
     assert summary["engagement_history"] == []  # never commanded
