@@ -16,8 +16,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VPY) -m companion.demo --out out/demo
 
+# two pytest-xdist workers: the end-to-end flights wait on the wall clock, so two at a time
+# share the 2 cores and the suite takes about 10 minutes instead of 16
 test: $(STAMP) browser
-	$(VPY) -m pytest
+	$(VPY) -m pytest -n 2
 
 # tests/web drive a real browser: Debian's chromium and its chromedriver, installed here when
 # missing and we may (root); otherwise the browser test skips and says why

@@ -125,6 +125,13 @@ def add_parser(subparsers: Any) -> None:
         help="no message faster than HZ per sim second on any link, whatever SET_MESSAGE_INTERVAL "
         "or REQUEST_DATA_STREAM asks (accepted all the same): a radio-limited or busy autopilot",
     )
+    p.add_argument(
+        "--wait-for-peer",
+        action="store_true",
+        help="hold the sim clock at 0 until a MAVLink peer sends its first message (as ArduPilot "
+        "SITL waits for a connection on its first serial port); heartbeats go out each wall "
+        "second meanwhile",
+    )
     p.set_defaults(func=run_command)
 
 
@@ -261,6 +268,9 @@ def _loop(args, sim, endpoint, frames, outs, recorder, truth, truth_record, stop
     ticks = 0
     warm: tuple[float, float] | None = None
     endpoint.service()
+    held_s = _hold_until_peer(endpoint, stop) if args.wait_for_peer else 0.0
+    if held_s:
+        wall_t0 = anchor_wall = time.monotonic()
     while not stop.stop:
         if args.duration is not None and sim.time_s - sim_t0 >= args.duration - 1e-9:
             break
@@ -309,8 +319,26 @@ def _loop(args, sim, endpoint, frames, outs, recorder, truth, truth_record, stop
         "ticks": ticks,
         "idle_fraction": sleep_s / wall if wall > 0 else 0.0,
         "late_resets": late_resets,
+        "held_for_peer_s": held_s,
         "crashed": bool(sim.crashed),
     }
+
+
+def _hold_until_peer(endpoint, stop) -> float:
+    """Serve the links at sim time 0, a heartbeat each wall second, until one peer speaks;
+    returns the wall seconds held."""
+    log.info("waiting for a MAVLink peer (the sim clock holds at 0)")
+    start = next_beat = time.monotonic()
+    while not stop.stop and endpoint.stats.received == 0:
+        if time.monotonic() >= next_beat:
+            for link in endpoint.links:
+                endpoint.send_named(link, "HEARTBEAT")
+            next_beat += 1.0
+        time.sleep(0.01)
+        endpoint.service()
+    if not stop.stop:
+        log.info("MAVLink peer heard after %.2f s: the sim clock starts", time.monotonic() - start)
+    return max(time.monotonic() - start, 1e-9)
 
 
 def _summary(args, scenario, seed, sim, endpoint, frames, recorder, pacing) -> dict[str, Any]:

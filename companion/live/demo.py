@@ -113,8 +113,9 @@ def run_demo(
         web_args = ["--web", f"127.0.0.1:{port}", "--web-truth", str(out / "sim" / "truth.jsonl")]
         print(f"demo: live view at http://127.0.0.1:{port}/ while the demo runs", flush=True)
     py = sys.executable
-    # the companion starts first and waits for the sim's heartbeat, so its prior (and its clock
-    # of the flight) starts with the sim's, not a start-up delay later
+    # the companion starts first and waits for the sim's heartbeat, and the sim holds its clock
+    # at 0 until the companion speaks (--wait-for-peer), so the companion's prior (and its clock
+    # of the flight) starts with the sim's, however long either takes to start
     comp = Child(
         "companion",
         [
@@ -161,6 +162,7 @@ def run_demo(
                 *sim_video,
                 "--seed",
                 str(seed),
+                "--wait-for-peer",
             ],
             out / "flightsim.log",
         )

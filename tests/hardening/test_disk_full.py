@@ -17,7 +17,13 @@ from pathlib import Path
 
 import pytest
 
-from tests.sitl.conftest import ROOT, CompanionProcess, free_port, setpoint_sim_times
+from tests.sitl.conftest import (
+    ROOT,
+    CompanionProcess,
+    free_port,
+    setpoint_sim_times,
+    sim_for_companion,
+)
 
 SCENARIO = ROOT / "tests" / "data" / "e2e_track.toml"
 SIM_S = 60.0
@@ -81,19 +87,9 @@ def _run_and_fill(sitl, tmp_path: Path, disk: Path) -> None:
     comp = CompanionProcess(args, disk / "run", log_path=tmp_path / "companion.log")  # off the disk
     filled_at = None
     try:
-        sim = sitl(
-            str(SCENARIO),
-            "--speedup",
-            "2",
-            "--duration",
-            "300",  # outlives the companion; stopped by PID below
-            "--mavlink",
-            f"udpout:127.0.0.1:{mav_port}",
-            "--video-port",
-            str(video_port),
-            name="sim",
-        )
-        sim.wait_ready()
+        # the sim outlives the companion; stopped by PID below
+        video = ["--video-port", str(video_port)]
+        sim = sim_for_companion(sitl, SCENARIO, mav_port, video, speedup=2, duration_s=300)
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and comp.proc.poll() is None:
             t = _last_step_time(comp.out / "steps.jsonl")

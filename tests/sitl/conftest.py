@@ -156,6 +156,28 @@ def sitl(tmp_path: Path) -> Iterator:
         p.stop()
 
 
+def sim_for_companion(
+    sitl,
+    scenario: Path,
+    mav_port: int,
+    video: list[str],
+    *,
+    speedup: float,
+    duration_s: float,
+    extra: tuple[str, ...] = (),
+) -> SitlProcess:
+    """`flightsim run` for a companion started first, ready: its clock holds at 0 until the
+    companion speaks (--wait-for-peer), so however long the companion takes to start, the
+    target is where its prior says when the flight begins. ``video`` is the sim's video args."""
+    sim = sitl(
+        str(scenario), "--speedup", str(speedup), "--duration", str(duration_s),
+        "--mavlink", f"udpout:127.0.0.1:{mav_port}", *video, "--wait-for-peer", *extra,
+        name="sim",
+    )  # fmt: skip
+    sim.wait_ready()
+    return sim
+
+
 def recv(conn, kind: str | list[str], timeout_s: float = 10.0, cond=None):
     """The next message of a type (and condition) within a bounded wall time, else fail."""
     kinds = [kind] if isinstance(kind, str) else kind

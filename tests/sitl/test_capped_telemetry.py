@@ -21,6 +21,7 @@ from tests.sitl.conftest import (
     errors_after_acquisition,
     free_port,
     setpoint_sim_times,
+    sim_for_companion,
 )
 
 SCENARIO = ROOT / "tests" / "data" / "e2e_track.toml"
@@ -75,21 +76,11 @@ def test_companion_adapts_to_telemetry_held_at_10_hz(sitl, tmp_path):
     args += ["--config", str(SCENARIO), "--engage", "--duration", str(SIM_S), "--no-overlay"]
     comp = CompanionProcess(args, tmp_path / "companion")
     try:
-        sim = sitl(
-            str(SCENARIO),
-            "--speedup",
-            "2",
-            "--max-telemetry-hz",
-            "10",
-            "--duration",
-            "400",  # outlives the companion; stopped by PID below
-            "--mavlink",
-            f"udpout:127.0.0.1:{mav_port}",
-            "--video-port",
-            str(video_port),
-            name="sim",
-        )
-        sim.wait_ready()
+        # the sim outlives the companion; stopped by PID below
+        sim = sim_for_companion(
+            sitl, SCENARIO, mav_port, ["--video-port", str(video_port)],
+            speedup=2, duration_s=400, extra=("--max-telemetry-hz", "10"),
+        )  # fmt: skip
         reengaged = _reengage_after_link_loss(comp, timeout_s=400)
         rc = comp.proc.wait(timeout=30)
     finally:
@@ -128,13 +119,10 @@ def test_slow_telemetry_sizes_the_pose_gap_and_keeps_the_setpoint_rate(sitl, tmp
     args += ["--config", str(SCENARIO), "--engage", "--duration", "30", "--no-overlay"]
     comp = CompanionProcess(args, tmp_path / "companion")
     try:
-        sim = sitl(
-            str(SCENARIO),
-            "--speedup", "1", "--max-telemetry-hz", "1.5", "--duration", "200",
-            "--mavlink", f"udpout:127.0.0.1:{mav_port}", "--video-port", str(video_port),
-            name="sim",
+        sim = sim_for_companion(
+            sitl, SCENARIO, mav_port, ["--video-port", str(video_port)],
+            speedup=1, duration_s=200, extra=("--max-telemetry-hz", "1.5"),
         )  # fmt: skip
-        sim.wait_ready()
         reengaged = _reengage_after_link_loss(comp, timeout_s=240)
         rc = comp.proc.wait(timeout=30)
     finally:

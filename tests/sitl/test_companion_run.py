@@ -11,7 +11,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from tests.sitl.conftest import ROOT, CompanionProcess, errors_after_acquisition, free_port
+from tests.sitl.conftest import (
+    ROOT,
+    CompanionProcess,
+    errors_after_acquisition,
+    free_port,
+    sim_for_companion,
+)
 
 SCENARIO = ROOT / "tests" / "data" / "e2e_track.toml"
 
@@ -34,26 +40,17 @@ def _speed_commands(tlog: Path) -> set[float]:
 @pytest.mark.e2e
 def test_companion_acquires_and_tracks(sitl, tmp_path):
     mav_port, video_port = free_port(), free_port(socket.SOCK_STREAM)
-    # the companion starts first and waits for the sim's heartbeat: the filter's prior then
-    # holds the car (which drives off while a late companion is still starting)
+    # the companion starts first and waits for the sim's heartbeat, and the sim's clock holds
+    # until the companion speaks: the filter's prior then holds the car, however slowly the
+    # companion starts (the car drove out of it when the sim's clock ran while it started)
     args = ["--connect", f"udpin:127.0.0.1:{mav_port}", "--video", f"sim://127.0.0.1:{video_port}"]
     args += ["--config", str(SCENARIO), "--engage", "--duration", "65", "--no-overlay"]
     comp = CompanionProcess(args, tmp_path / "companion")
     out = comp.out
     try:
-        sim = sitl(
-            str(SCENARIO),
-            "--speedup",
-            "2",
-            "--duration",
-            "200",  # outlives the companion's 65 s; stopped by PID below
-            "--mavlink",
-            f"udpout:127.0.0.1:{mav_port}",
-            "--video-port",
-            str(video_port),
-            name="sim",
-        )
-        sim.wait_ready()
+        # the sim outlives the companion's 65 s; stopped by PID below
+        video = ["--video-port", str(video_port)]
+        sim = sim_for_companion(sitl, SCENARIO, mav_port, video, speedup=2, duration_s=200)
         rc = comp.proc.wait(timeout=120)
     finally:
         comp.stop(signal.SIGTERM, timeout_s=15)
@@ -63,7 +60,17 @@ def test_companion_acquires_and_tracks(sitl, tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["handed_back"] is True  # GUIDED -> LOITER on exit
     assert summary["setpoint_rate_hz"] >= 5.0
-    assert summary["detections"] >= 5, summary
+    brief = {
+        k: summary.get(k)
+        for k in (
+            "detections",
+            "frames_processed",
+            "time_to_first_detection_s",
+            "engagement_history",
+            "counters",
+        )
+    }
+    assert summary["detections"] >= 5, brief
     assert summary["frames_processed"] >= 400
     # the proportional controller predicts no cost: no calibration block, no figure
     assert summary["calibration"] is None and not (out / "calibration.png").exists()

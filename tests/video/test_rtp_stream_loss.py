@@ -12,7 +12,7 @@ import time
 import pytest
 
 from infotrack.rtp_video import RTP_CLOCK_HZ
-from tests.sitl.conftest import ROOT, CompanionProcess, free_port
+from tests.sitl.conftest import ROOT, CompanionProcess, free_port, sim_for_companion
 from tests.video.conftest import UdpRelay, rtp_timestamp
 
 pytest.importorskip("av")
@@ -59,13 +59,8 @@ def test_five_seconds_of_lost_stream_are_counted_and_tracking_resumes(sitl, tmp_
     comp = CompanionProcess(args, tmp_path / "companion")
     steps = comp.out / "steps.jsonl"
     try:
-        sim = sitl(
-            str(SCENARIO), "--speedup", "1", "--duration", "400",
-            "--mavlink", f"udpout:127.0.0.1:{mav_port}",
-            "--video-port", "-1", "--video-out", f"rtp://127.0.0.1:{relay.port}",
-            name="sim",
-        )  # fmt: skip
-        sim.wait_ready()
+        video = ["--video-port", "-1", "--video-out", f"rtp://127.0.0.1:{relay.port}"]
+        sim = sim_for_companion(sitl, SCENARIO, mav_port, video, speedup=1, duration_s=400)
         deadline = time.monotonic() + 200
         while time.monotonic() < deadline and comp.proc.poll() is None:
             time.sleep(0.5)

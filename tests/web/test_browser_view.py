@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from companion.web.headless import HeadlessChromium, find_browser
-from tests.sitl.conftest import ROOT, CompanionProcess, free_port
+from tests.sitl.conftest import ROOT, CompanionProcess, free_port, sim_for_companion
 
 SCENARIO = ROOT / "tests" / "data" / "e2e_track.toml"
 URL_LINE = re.compile(r"web view at (http://127\.0\.0\.1:\d+/)")
@@ -67,19 +67,8 @@ def test_the_view_in_a_browser_shows_the_flight(sitl, tmp_path):
     comp = start_companion(tmp_path, mav_port, video_port, sim_out / "truth.jsonl")
     browser = None
     try:
-        sim = sitl(
-            str(SCENARIO),
-            "--speedup",
-            "2",
-            "--duration",
-            "200",
-            "--mavlink",
-            f"udpout:127.0.0.1:{mav_port}",
-            "--video-port",
-            str(video_port),
-            name="sim",
-        )
-        sim.wait_ready()
+        video = ["--video-port", str(video_port)]
+        sim_for_companion(sitl, SCENARIO, mav_port, video, speedup=2, duration_s=200)
         url = _wait(lambda: view_url(comp), 60, f"the companion's web view\n{comp.log()}")
         browser = HeadlessChromium()
         browser.open(url)
