@@ -122,8 +122,10 @@ def test_the_planner_process_runs_at_the_configured_lower_priority():
     cfg = dataclasses.replace(CFG, planner={**CFG.planner, "worker_nice": 7})
     worker = PlannerWorker(cfg, build_motion(cfg), build_sensor(cfg), np.random.default_rng(1))
     try:
+        # lowered from the start, while the child is still importing its modules
+        assert _nice_of(worker.pid) == _nice_of(os.getpid()) + 7
         assert worker.submit(_request(1.0))
-        assert len(_wait(worker, 1)) == 1  # it plans, and by now it has lowered itself
+        assert len(_wait(worker, 1)) == 1  # it plans, and stays where it was put
         assert _nice_of(worker.pid) == _nice_of(os.getpid()) + 7
     finally:
         worker.close()

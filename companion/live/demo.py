@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import signal
 import socket
@@ -42,14 +43,22 @@ def free_port(kind: int) -> int:
 
 
 class Child:
-    """A child process with its log file, stopped by its own PID."""
+    """A child process with its log file, stopped by its own PID; ``cpus``: the cores it (and
+    the processes it starts) may run on (None: any)."""
 
-    def __init__(self, name: str, cmd: list[str], log_path: Path) -> None:
+    def __init__(
+        self, name: str, cmd: list[str], log_path: Path, cpus: set[int] | None = None
+    ) -> None:
         self.name = name
         self.log_path = log_path
         self._log = log_path.open("w")
+        pin = None if cpus is None else (lambda: os.sched_setaffinity(0, cpus))
         self.proc = subprocess.Popen(
-            cmd, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL
+            cmd,
+            stdout=self._log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            preexec_fn=pin,
         )
 
     def wait(self, timeout_s: float) -> int | None:
@@ -90,9 +99,11 @@ def run_demo(
     seed: int,
     web: int | None = DEMO_WEB_PORT,
     video: str = "rtp",
+    cpus: dict[str, set[int]] | None = None,
 ) -> dict:
     """Fly the demo; ``web``: serve the companion's web view on this port (None: no view);
-    ``video``: "rtp" (H.264 over RTP/UDP) or "sim" (the private TCP frame stream)."""
+    ``video``: "rtp" (H.264 over RTP/UDP) or "sim" (the private TCP frame stream); ``cpus``:
+    the cores of "companion" and of "flightsim" (benchmarks/slow_companion.py; None: any)."""
     if video not in VIDEO_PATHS:
         raise UserError(f"--video {video}: expected one of {', '.join(VIDEO_PATHS)}")
     out = make_run_dir(out)
@@ -139,6 +150,7 @@ def run_demo(
             *web_args,
         ],
         out / "companion.log",
+        (cpus or {}).get("companion"),
     )
     wall0 = time.monotonic()
     sim = None
@@ -165,6 +177,7 @@ def run_demo(
                 "--wait-for-peer",
             ],
             out / "flightsim.log",
+            (cpus or {}).get("flightsim"),
         )
         ready = out / "sim" / "endpoints.json"
         deadline = time.monotonic() + 60

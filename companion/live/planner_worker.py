@@ -122,6 +122,17 @@ class PlanController:
         return time.perf_counter() - t0
 
 
+def lower_priority(pid: int, nice: int) -> None:
+    """Run process ``pid`` (0: this one) ``nice`` steps below this companion's own priority;
+    never raises it (a process may not), and an OS without priorities is left as it is."""
+    try:
+        target = os.getpriority(os.PRIO_PROCESS, os.getppid() if pid == 0 else 0) + nice
+        if os.getpriority(os.PRIO_PROCESS, pid) < target:
+            os.setpriority(os.PRIO_PROCESS, pid, min(target, 19))
+    except (AttributeError, OSError):
+        pass
+
+
 def _serve_plans(parts: tuple, requests: Any, results: Any, parent: int, nice: int = 0) -> None:
     """The planner process: build the controller from ``parts`` (its constructor's arguments),
     warm it up, then answer requests until told to stop (None) or the parent is gone. Signals
@@ -129,8 +140,8 @@ def _serve_plans(parts: tuple, requests: Any, results: Any, parent: int, nice: i
     lowers this process's CPU priority, so a busy machine serves frames first."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGUSR1, signal.SIG_IGN)
-    if nice > 0 and hasattr(os, "nice"):
-        os.nice(nice)
+    if nice > 0:
+        lower_priority(0, nice)  # the parent did so at start; this covers a late parent
     controller = PlanController(*parts)
     cfg = parts[0]
     try:
@@ -175,6 +186,10 @@ class PlannerWorker:
             daemon=True,
         )
         proc.start()
+        if self.nice > 0:
+            # at once, from here: the child spends its first seconds importing (numpy, scipy,
+            # numba), which at the companion's own priority starved the frames of a slow machine
+            lower_priority(proc.pid, self.nice)
         return proc
 
     @property
