@@ -1,0 +1,147 @@
+"""The companion's side of the MAVLink Gimbal Protocol v2: the gimbal's reported attitude in the
+vehicle frame, the limits its manager announces, and the look-at pointing it is asked for.
+
+Frames as the protocol defines them: pitch is relative to the horizon (positive up), yaw is
+relative to the vehicle's heading ("vehicle frame": the earth frame turned to the heading) or to
+north ("earth frame"), positive to the right. GIMBAL_DEVICE_ATTITUDE_STATUS says which by its
+flags (YAW_IN_VEHICLE_FRAME / YAW_IN_EARTH_FRAME; older devices only YAW_LOCK: locked = earth).
+Pure: the link sends and receives, these compute.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+YAW_LOCK = 16  # GIMBAL_MANAGER_FLAGS_YAW_LOCK = GIMBAL_DEVICE_FLAGS_YAW_LOCK
+YAW_IN_VEHICLE_FRAME = 32
+YAW_IN_EARTH_FRAME = 64
+
+
+def wrap_pi(a: float) -> float:
+    """An angle in [-pi, pi)."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def quaternion_to_euler(q: Any) -> tuple[float, float, float]:
+    """Roll, pitch, yaw (ZYX, radians) of a unit quaternion (w, x, y, z) as MAVLink sends it."""
+    w, x, y, z = (float(v) for v in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if not (math.isfinite(n) and n > 1e-6):
+        raise ValueError(f"not a rotation quaternion: {tuple(q)}")
+    w, x, y, z = w / n, x / n, y / n, z / n
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """The unit quaternion (w, x, y, z) of ZYX Euler angles (radians)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def yaw_is_earth_frame(flags: int) -> bool:
+    """Whether a gimbal attitude's yaw is from north (else from the vehicle's heading)."""
+    if flags & YAW_IN_EARTH_FRAME:
+        return True
+    if flags & YAW_IN_VEHICLE_FRAME:
+        return False
+    return bool(flags & YAW_LOCK)  # devices before the frame flags: locked yaw is earth-fixed
+
+
+def attitude_in_vehicle_frame(q: Any, flags: int, vehicle_yaw: float) -> tuple[float, float, float]:
+    """A GIMBAL_DEVICE_ATTITUDE_STATUS attitude as roll, pitch (from the horizon) and yaw from
+    the vehicle's heading, whichever frame the device reported it in."""
+    roll, pitch, yaw = quaternion_to_euler(q)
+    if yaw_is_earth_frame(flags):
+        yaw -= vehicle_yaw
+    return roll, pitch, wrap_pi(yaw)
+
+
+@dataclass(frozen=True)
+class GimbalLimits:
+    """The angles a gimbal can reach (radians; pitch from the horizon, yaw from the heading)."""
+
+    pitch_min: float = -math.pi / 2
+    pitch_max: float = 0.0
+    yaw_min: float = -math.pi
+    yaw_max: float = math.pi
+
+    def __post_init__(self) -> None:
+        for name in ("pitch_min", "pitch_max", "yaw_min", "yaw_max"):
+            if not math.isfinite(getattr(self, name)):
+                raise ValueError(f"gimbal limit {name} must be finite")
+        if not (self.pitch_min <= self.pitch_max and self.yaw_min <= self.yaw_max):
+            raise ValueError(f"gimbal limits out of order: {self}")
+
+    @classmethod
+    def from_information(cls, msg: Any) -> GimbalLimits:
+        """From GIMBAL_MANAGER_INFORMATION (or GIMBAL_DEVICE_INFORMATION: same fields)."""
+        return cls(
+            float(msg.pitch_min), float(msg.pitch_max), float(msg.yaw_min), float(msg.yaw_max)
+        )
+
+    @property
+    def full_yaw(self) -> bool:
+        """A yaw axis that turns all the way round (no end stops in the way)."""
+        return self.yaw_max - self.yaw_min >= 2.0 * math.pi - 1e-6
+
+    def clamp(self, pitch: float, yaw: float) -> tuple[float, float]:
+        """The nearest reachable angles."""
+        yaw = wrap_pi(yaw) if self.full_yaw else min(max(wrap_pi(yaw), self.yaw_min), self.yaw_max)
+        return min(max(pitch, self.pitch_min), self.pitch_max), yaw
+
+    def contains(self, pitch: float, yaw: float, tol: float = 1e-9) -> bool:
+        if not self.pitch_min - tol <= pitch <= self.pitch_max + tol:
+            return False
+        return self.full_yaw or self.yaw_min - tol <= wrap_pi(yaw) <= self.yaw_max + tol
+
+
+def look_at(uav_ned: Any, vehicle_yaw: float, target_ned: Any) -> tuple[float, float]:
+    """Pitch (from the horizon, negative down) and vehicle-frame yaw that point the camera's axis
+    from the aircraft at ``uav_ned`` to ``target_ned`` (NED metres)."""
+    d = np.asarray(target_ned, float) - np.asarray(uav_ned, float)
+    horizontal = math.hypot(d[0], d[1])
+    pitch = -math.atan2(d[2], horizontal)
+    yaw = math.atan2(d[1], d[0]) - vehicle_yaw if horizontal > 1e-9 else 0.0
+    return pitch, wrap_pi(yaw)
+
+
+class RateLimitedPointing:
+    """The angles to command: toward the wanted ones by at most ``max_rate_rad_s`` per second of
+    the given clock, inside the limits, so the gimbal follows the estimate and not its noise."""
+
+    def __init__(self, limits: GimbalLimits, max_rate_rad_s: float) -> None:
+        if not (math.isfinite(max_rate_rad_s) and max_rate_rad_s > 0.0):
+            raise ValueError(f"max_rate_rad_s must be > 0, got {max_rate_rad_s}")
+        self.limits = limits
+        self.max_rate = float(max_rate_rad_s)
+        self.pitch: float | None = None
+        self.yaw: float | None = None
+        self._t: float | None = None
+
+    def step(self, t: float, pitch: float, yaw: float) -> tuple[float, float]:
+        """The command at time ``t`` (s) for the wanted ``pitch``, ``yaw`` (radians)."""
+        pitch, yaw = self.limits.clamp(pitch, yaw)
+        if self.pitch is None or self.yaw is None or self._t is None:
+            self.pitch, self.yaw, self._t = pitch, yaw, t
+            return pitch, yaw
+        room = self.max_rate * max(0.0, t - self._t)
+        dp = min(max(pitch - self.pitch, -room), room)
+        dy = wrap_pi(yaw - self.yaw) if self.limits.full_yaw else yaw - self.yaw
+        dy = min(max(dy, -room), room)
+        self.pitch, self.yaw = self.limits.clamp(self.pitch + dp, self.yaw + dy)
+        self._t = t
+        return self.pitch, self.yaw
