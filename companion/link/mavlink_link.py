@@ -32,6 +32,7 @@ os.environ.setdefault("MAVLINK20", "1")  # MAVLink 2 (signing, messages above id
 from pymavlink import mavutil
 
 from companion.link.clock import ClockMap, StampClock
+from companion.link.estimate_out import EstimateFix, send_estimate
 from companion.link.pose_history import PoseHistory
 from companion.link.profiles import AutopilotProfile, profile_for
 from companion.link.rates import SILENCE_GAPS, RateNegotiator, pose_limits, silence_limit
@@ -360,47 +361,11 @@ class AutopilotLink:
         if not all(math.isfinite(v) for v in (lat_deg, lon_deg, alt_m, h_acc_m)):
             self.status.counters["estimates_refused"] += 1
             return
+        if self._conn is None:
+            return
         boot_ms = int((self.boot_time_now() or 0.0) * 1000) & 0xFFFFFFFF
-        lat_e7, lon_e7 = round(lat_deg * 1e7), round(lon_deg * 1e7)
-        vn, ve = (float(v) if math.isfinite(v) else 0.0 for v in vel_ne)
-        nan = float("nan")
-        self._send(
-            self._conn.mav.camera_tracking_geo_status_send,
-            mavlink.CAMERA_TRACKING_STATUS_FLAGS_ACTIVE,
-            lat_e7,
-            lon_e7,
-            float(alt_m),
-            float(h_acc_m),
-            nan,
-            vn,
-            ve,
-            0.0,
-            nan,
-            nan,
-            nan,
-            nan,
-        )
-        self._send(self._conn.mav.named_value_float_send, boot_ms, b"ENTROPY", float(entropy))
-        self._send(self._conn.mav.named_value_float_send, boot_ms, b"PDETECT", float(p_detect))
-        if adsb:
-            heading = (math.degrees(math.atan2(ve, vn)) % 360.0) * 100
-            speed = math.hypot(vn, ve) * 100
-            self._send(
-                self._conn.mav.adsb_vehicle_send,
-                0x1A7C00,
-                lat_e7,
-                lon_e7,
-                0,
-                int(alt_m * 1000),
-                int(heading),
-                int(min(speed, 65535)),
-                0,
-                b"TARGET",
-                17,
-                1,
-                0x1 | 0x2 | 0x4 | 0x10,
-                0,
-            )
+        fix = EstimateFix(lat_deg, lon_deg, alt_m, h_acc_m, vel_ne, entropy, p_detect)
+        send_estimate(self._send, self._conn.mav, boot_ms, fix, adsb)
 
     # ------------------------------------------------------------------ receive
     def _recv(self, timeout: float):

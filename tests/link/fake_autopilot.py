@@ -45,6 +45,7 @@ class FakeAutopilot:
         self.param_requests: list[str] = []
         self.speed_commands: list[float] = []  # DO_CHANGE_SPEED airspeeds
         self.received: list[str] = []
+        self.last: dict = {}  # message type -> the newest message of it received
         self.interval_requests: list[tuple[float, int, float]] = []  # (time, msg id, interval us)
         self.telemetry_every = max(1, round(50.0 / telemetry_hz))  # in 20 ms ticks
         self.t0 = time.monotonic()
@@ -93,6 +94,7 @@ class FakeAutopilot:
                 continue
             kind = msg.get_type()
             self.received.append(kind)
+            self.last[kind] = msg
             now = time.monotonic()
             if kind == "SET_ATTITUDE_TARGET":
                 self.setpoints.append((now, self.custom_mode))
