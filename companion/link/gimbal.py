@@ -145,3 +145,78 @@ class RateLimitedPointing:
         self.pitch, self.yaw = self.limits.clamp(self.pitch + dp, self.yaw + dy)
         self._t = t
         return self.pitch, self.yaw
+
+
+GIMBAL_MESSAGES = (
+    "GIMBAL_MANAGER_INFORMATION",
+    "GIMBAL_MANAGER_STATUS",
+    "GIMBAL_DEVICE_ATTITUDE_STATUS",
+)
+
+
+class GimbalReports:
+    """What the autopilot's gimbal manager tells the link: its limits and device id
+    (GIMBAL_MANAGER_INFORMATION), who controls it (GIMBAL_MANAGER_STATUS) and the attitude,
+    put into ``poses`` (a ``PoseHistory``) in the vehicle frame on the autopilot's clock. A
+    report that cannot be read (a bad quaternion, an earth-frame yaw before any aircraft
+    attitude) is counted in ``counters`` and skipped."""
+
+    def __init__(self, poses: Any, counters: Any) -> None:
+        self.poses = poses
+        self.counters = counters
+        self.limits: GimbalLimits | None = None
+        self.device_id = 0  # 0: any (until the manager names its device)
+        self.primary_control: tuple[int, int] | None = None
+
+    def on_message(self, msg: Any) -> None:
+        kind = msg.get_type()
+        try:
+            if kind == "GIMBAL_MANAGER_INFORMATION":
+                self.limits = GimbalLimits.from_information(msg)
+                self.device_id = int(msg.gimbal_device_id)
+            elif kind == "GIMBAL_MANAGER_STATUS":
+                self.primary_control = (msg.primary_control_sysid, msg.primary_control_compid)
+            elif kind == "GIMBAL_DEVICE_ATTITUDE_STATUS":
+                self._on_attitude(msg)
+        except ValueError:
+            self.counters[f"bad_{kind.lower()}"] += 1
+
+    def _on_attitude(self, msg: Any) -> None:
+        t = msg.time_boot_ms / 1000.0
+        flags = int(msg.flags)
+        vehicle_yaw = 0.0
+        if yaw_is_earth_frame(flags):
+            delta = float(getattr(msg, "delta_yaw", math.nan))
+            if math.isfinite(delta):
+                vehicle_yaw = delta
+            else:
+                at = self.poses.yaw_at(t)
+                if at is None:
+                    self.counters["gimbal_attitude_unplaced"] += 1
+                    return
+                vehicle_yaw = at
+        roll, pitch, yaw = attitude_in_vehicle_frame(msg.q, flags, vehicle_yaw)
+        if not self.poses.add_gimbal(t, roll, pitch, yaw):
+            self.counters["bad_gimbal_device_attitude_status"] += 1
+
+
+def send_pitchyaw(
+    send: Any, mav: Any, target_system: int, device_id: int, pitch: float, yaw_vehicle: float
+) -> bool:
+    """GIMBAL_MANAGER_SET_PITCHYAW through ``send(fn, *args)``: pitch from the horizon, yaw from
+    the heading (YAW_IN_VEHICLE_FRAME), rates unused (NaN); False for a non-finite angle."""
+    if not (math.isfinite(pitch) and math.isfinite(yaw_vehicle)):
+        return False
+    nan = float("nan")
+    send(
+        mav.gimbal_manager_set_pitchyaw_send,
+        target_system,
+        1,
+        YAW_IN_VEHICLE_FRAME,
+        device_id,
+        float(pitch),
+        float(yaw_vehicle),
+        nan,
+        nan,
+    )
+    return True

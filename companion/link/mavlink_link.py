@@ -33,6 +33,7 @@ from pymavlink import mavutil
 
 from companion.link.clock import ClockMap, StampClock
 from companion.link.estimate_out import EstimateFix, send_estimate
+from companion.link.gimbal import GIMBAL_MESSAGES, GimbalReports, send_pitchyaw
 from companion.link.pose_history import PoseHistory
 from companion.link.profiles import AutopilotProfile, profile_for
 from companion.link.rates import SILENCE_GAPS, RateNegotiator, pose_limits, silence_limit
@@ -117,6 +118,7 @@ class AutopilotLink:
         self.timesync = ClockMap()
         self.stamp_clock = StampClock(max_ahead_s=max_pose_gap_s)
         self.status = LinkStatus()
+        self.gimbal = GimbalReports(self.poses, self.status.counters)
         self.profile: AutopilotProfile | None = None
         self._conn = None
         self._send_lock = threading.Lock()
@@ -346,6 +348,21 @@ class AutopilotLink:
         self.status.counters["setpoints_sent"] += 1
         return True
 
+    def request_gimbal_information(self) -> None:
+        """Ask the gimbal manager for its limits and device (GIMBAL_MANAGER_INFORMATION)."""
+        self.command_long(
+            mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION
+        )
+
+    def point_gimbal(self, pitch_rad: float, yaw_vehicle_rad: float) -> bool:
+        """GIMBAL_MANAGER_SET_PITCHYAW (``gimbal.send_pitchyaw``); False, counted, if refused."""
+        ok = self._conn is not None and send_pitchyaw(
+            self._send, self._conn.mav, self.status.system_id, self.gimbal.device_id,
+            pitch_rad, yaw_vehicle_rad,
+        )  # fmt: skip
+        self.status.counters["gimbal_commands" if ok else "gimbal_commands_refused"] += 1
+        return ok
+
     def publish_estimate(
         self,
         lat_deg: float,
@@ -475,6 +492,8 @@ class AutopilotLink:
         elif kind == "HOME_POSITION" and not self._home_from_config:
             self.home = Home(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude / 1000.0)
             self._home_event.set()
+        elif kind in GIMBAL_MESSAGES:
+            self.gimbal.on_message(msg)
         elif kind == "COMMAND_ACK":
             self.status.acks[msg.command] = (msg.result, now)
         elif kind == "PARAM_VALUE":

@@ -147,6 +147,7 @@ class PoseHistory:
     def __init__(self, capacity: int = 4096, max_gap_s: float = 0.5) -> None:
         self._att = _Ring(6, capacity)  # roll, pitch, yaw, p, q, r
         self._pos = _Ring(6, capacity)  # n, e, d, vn, ve, vd
+        self._gimbal = _Ring(3, capacity)  # roll, pitch (from the horizon), yaw (from heading)
         self.max_gap_s = float(max_gap_s)
         self._lock = threading.Lock()
         self.rejected = 0
@@ -180,6 +181,30 @@ class PoseHistory:
             return False
         with self._lock:
             return self._pos.append(float(t), row)
+
+    def add_gimbal(self, t: float, roll: float, pitch: float, yaw_vehicle: float) -> bool:
+        """A gimbal attitude in the vehicle frame (``companion.link.gimbal``) at time ``t``."""
+        row = np.array([roll, pitch, yaw_vehicle], float)
+        if not (np.isfinite(t) and np.all(np.isfinite(row)) and np.all(np.abs(row) <= np.pi)):
+            self.rejected += 1
+            return False
+        with self._lock:
+            return self._gimbal.append(float(t), row)
+
+    def yaw_at(self, t: float) -> float | None:
+        """The aircraft's yaw at ``t`` (s, autopilot clock), from the attitude alone."""
+        with self._lock:
+            att = self._att.interp(t, self.max_gap_s, wrap_cols=(0, 2))
+        return None if att is None else float((att[2] + np.pi) % (2 * np.pi) - np.pi)
+
+    def gimbal_at(self, t: float) -> tuple[float, float, float] | None:
+        """The gimbal's roll, pitch and vehicle-frame yaw at ``t`` (s, autopilot clock),
+        interpolated as the aircraft's attitude is; None when no report covers ``t``."""
+        with self._lock:
+            g = self._gimbal.interp(t, self.max_gap_s, wrap_cols=(0, 2))
+        if g is None:
+            return None
+        return float(g[0]), float(g[1]), float((g[2] + np.pi) % (2 * np.pi) - np.pi)
 
     @property
     def clock_restarts(self) -> int:

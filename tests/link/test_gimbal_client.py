@@ -106,3 +106,63 @@ def test_a_full_turn_yaw_takes_the_short_way_round():
     p.step(0.0, -0.5, math.radians(170))
     _, yaw = p.step(1.0, -0.5, math.radians(-170))  # 20 deg the short way, across +-180
     assert yaw == pytest.approx(math.radians(-170), abs=1e-9)
+
+
+def _status(t_ms, q, flags, delta_yaw=float("nan")):
+    return mav.MAVLink_gimbal_device_attitude_status_message(
+        0, 0, t_ms, flags, q, 0.0, 0.0, 0.0, 0, delta_yaw, float("nan"), 0
+    )
+
+
+def test_reports_put_the_gimbal_into_the_pose_history_in_the_vehicle_frame():
+    from collections import Counter
+
+    from companion.link.gimbal import GimbalReports
+    from companion.link.pose_history import PoseHistory
+
+    poses, counters = PoseHistory(), Counter()
+    reports = GimbalReports(poses, counters)
+    heading = 1.0
+    # an earth-frame report before any aircraft attitude (and no delta_yaw): cannot be placed
+    reports.on_message(_status(900, euler_to_quaternion(0.0, -0.5, heading + 0.2), 64))
+    assert counters["gimbal_attitude_unplaced"] == 1
+    for k in range(10):
+        poses.add_attitude(0.9 + 0.1 * k, 0.0, 0.0, heading)
+    reports.on_message(_status(1000, euler_to_quaternion(0.0, -0.5, heading + 0.2), 64))
+    reports.on_message(_status(1200, euler_to_quaternion(0.0, -0.7, 0.4), 32))
+    reports.on_message(_status(1300, (0.0, 0.0, 0.0, 0.0), 32))  # not a rotation
+    assert counters["bad_gimbal_device_attitude_status"] == 1
+    assert poses.gimbal_at(1.0) == pytest.approx((0.0, -0.5, 0.2))
+    assert poses.gimbal_at(1.1) == pytest.approx((0.0, -0.6, 0.3))  # between the two reports
+    assert poses.gimbal_at(0.5) is None
+    info = mav.MAVLink_gimbal_manager_information_message(0, 0, 154, 0, 0, -1.5, 0.3, -2.0, 2.0)
+    reports.on_message(info)
+    assert reports.device_id == 154 and reports.limits == GimbalLimits(-1.5, 0.3, -2.0, 2.0)
+
+
+def test_the_link_points_the_gimbal_in_the_vehicle_frame_over_udp():
+    import time
+
+    from companion.link.mavlink_link import AutopilotLink
+    from tests.link.fake_autopilot import FakeAutopilot
+    from tests.sitl.conftest import free_port
+
+    port = free_port()
+    link = AutopilotLink(f"udpin:127.0.0.1:{port}")
+    peer = FakeAutopilot(port, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 12)
+    try:
+        link.open(wait_s=10.0)
+        assert not link.point_gimbal(float("nan"), 0.0)
+        assert link.point_gimbal(-0.8, 0.25)
+        deadline = time.monotonic() + 5.0
+        while "GIMBAL_MANAGER_SET_PITCHYAW" not in peer.last and time.monotonic() < deadline:
+            time.sleep(0.02)
+        m = peer.last["GIMBAL_MANAGER_SET_PITCHYAW"]
+        assert (m.pitch, m.yaw) == pytest.approx((-0.8, 0.25))
+        assert m.flags == YAW_IN_VEHICLE_FRAME and m.target_system == 1
+        assert math.isnan(m.pitch_rate) and math.isnan(m.yaw_rate)
+        assert link.status.counters["gimbal_commands"] == 1
+        assert link.status.counters["gimbal_commands_refused"] == 1
+    finally:
+        link.close()
+        peer.close()
