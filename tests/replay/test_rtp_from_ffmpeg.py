@@ -18,11 +18,9 @@ RMS error after acquisition within 2x of the replay's."""
 from __future__ import annotations
 
 import csv
-import heapq
 import json
 import signal
 import socket
-import struct
 import subprocess
 import sys
 import threading
@@ -35,7 +33,7 @@ from companion.cli import main
 from companion.pipeline.config import load_companion_config
 from companion.pipeline.scoring import read_jsonl, score_run
 from tests.replay.conftest import ROOT, free_udp_port, stop
-from tests.video.conftest import ffmpeg_exe
+from tests.video.conftest import UdpRelay, ffmpeg_exe, rtp_timestamp
 
 pytest.importorskip("av")
 
@@ -90,54 +88,21 @@ class TelemetryReplay:
         self.sock.close()
 
 
-class DelayLine:
-    """Receives FFmpeg's RTP packets and sends each to ``to_port`` at ``due(frame time)``."""
+class FrameTimeRelease:
+    """When each of FFmpeg's RTP packets leaves the relay: at ``due(frame time)``, the frame time
+    being the first frame's recorded time plus the RTP clock since the first packet (RTCP is
+    not passed on)."""
 
-    def __init__(self, to_port: int, first_frame_s: float, due) -> None:
-        self.rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
-        self.rx.bind(("127.0.0.1", 0))
-        self.rx.settimeout(0.01)
-        self.port = self.rx.getsockname()[1]
-        self.tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.to = ("127.0.0.1", to_port)
+    def __init__(self, first_frame_s: float, due) -> None:
         self.first_frame_s, self.due = first_frame_s, due
         self.ts0: int | None = None
-        self.late = self.sent = 0
-        self._heap: list = []
-        self._n = 0
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
 
-    def _run(self) -> None:
-        deadline = time.monotonic() + 300
-        while not self._stop.is_set() and time.monotonic() < deadline:
-            try:
-                pkt = self.rx.recv(65536)
-                if len(pkt) >= 12 and not 200 <= pkt[1] <= 204:  # RTP, not RTCP
-                    ts = struct.unpack_from(">I", pkt, 4)[0]
-                    self.ts0 = ts if self.ts0 is None else self.ts0
-                    t = self.first_frame_s + ((ts - self.ts0) & 0xFFFFFFFF) / 90000.0
-                    self._n += 1
-                    heapq.heappush(self._heap, (self.due(t), self._n, pkt))
-            except TimeoutError:
-                pass
-            now = time.monotonic()
-            while self._heap and self._heap[0][0] <= now:
-                when, _, pkt = heapq.heappop(self._heap)
-                self.late += now - when > 0.02
-                try:
-                    self.tx.sendto(pkt, self.to)
-                    self.sent += 1
-                except OSError:
-                    pass
-
-    def close(self) -> None:
-        self._stop.set()
-        self.thread.join(timeout=2.0)
-        self.rx.close()
-        self.tx.close()
+    def __call__(self, pkt: bytes) -> float | None:
+        ts = rtp_timestamp(pkt)
+        if ts is None or 200 <= pkt[1] <= 204:
+            return None
+        self.ts0 = ts if self.ts0 is None else self.ts0
+        return self.due(self.first_frame_s + ((ts - self.ts0) & 0xFFFFFFFF) / 90000.0)
 
 
 @pytest.mark.e2e
@@ -177,7 +142,9 @@ def test_companion_tracks_an_rtp_stream_that_ffmpeg_sends_from_a_recording(
     try:
         time.sleep(2.0)  # the companion's start-up (imports) before the autopilot "boots"
         wall0 = time.monotonic() + LEAD_S
-        delay = DelayLine(video_port, first_frame_s, telemetry.wall_of)
+        delay = UdpRelay(
+            video_port, FrameTimeRelease(first_frame_s, telemetry.wall_of), rcvbuf=8 << 20
+        )
         telemetry.start(wall0)
         ff = subprocess.Popen(
             [ffmpeg, "-hide_banner", "-loglevel", "warning", "-re", "-i", str(dataset.video),
@@ -205,7 +172,7 @@ def test_companion_tracks_an_rtp_stream_that_ffmpeg_sends_from_a_recording(
     cfg = load_companion_config(dataset.config)
     score = score_run(read_jsonl(out / "steps.jsonl"), read_jsonl(dataset.truth), cfg.camera)
     live_rms = score["rms_position_error_m_after_acquisition"]
-    late = f"{delay.late} of {delay.sent} packets left the delay line over 20 ms late"
+    late = f"{delay.late} of {delay.forwarded} packets left the delay line over 20 ms late"
     print(
         f"RMS after acquisition: live over FFmpeg RTP {live_rms} m, replay {replay_rms} m; {late}"
     )
@@ -213,4 +180,4 @@ def test_companion_tracks_an_rtp_stream_that_ffmpeg_sends_from_a_recording(
     assert live_rms <= 2.0 * replay_rms, (live_rms, replay_rms, score, late)
     # the harness itself kept time (a starved test process delays packets, which is not the
     # companion's doing): most packets on time
-    assert delay.late <= 0.3 * max(delay.sent, 1), late
+    assert delay.late <= 0.3 * max(delay.forwarded, 1), late

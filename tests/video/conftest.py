@@ -3,6 +3,7 @@ relay that can play a network outage."""
 
 from __future__ import annotations
 
+import heapq
 import shutil
 import socket
 import struct
@@ -32,20 +33,26 @@ def ffmpeg_exe() -> str:
 
 
 class UdpRelay:
-    """Forwards datagrams from 127.0.0.1:``port`` to 127.0.0.1:``to_port``; ``drop(pkt)`` decides
-    per packet whether the "network" loses it. Bounded: stops by itself after ``max_s``."""
+    """Forwards datagrams from 127.0.0.1:``port`` to 127.0.0.1:``to_port`` as a network would:
+    ``release(pkt)`` says when each leaves (a ``time.monotonic()`` time; at once when it has
+    passed) or None to lose it; the default forwards everything at once. Counts what it
+    forwarded, lost, and sent over 20 ms after its time. Bounded: stops by itself after
+    ``max_s``."""
 
-    def __init__(self, to_port: int, drop=None, max_s: float = 300.0) -> None:
+    def __init__(
+        self, to_port: int, release=None, max_s: float = 300.0, rcvbuf: int = 4 << 20
+    ) -> None:
         self.rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        self.rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, rcvbuf)
         self.rx.bind(("127.0.0.1", 0))
-        self.rx.settimeout(0.2)
+        self.rx.settimeout(0.01)
         self.port = self.rx.getsockname()[1]
         self.tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.to = ("127.0.0.1", to_port)
-        self.drop = drop or (lambda pkt: False)
-        self.forwarded = 0
-        self.dropped = 0
+        self.release = release or (lambda pkt: 0.0)
+        self.forwarded = self.dropped = self.late = 0
+        self._heap: list = []
+        self._n = 0
         self.deadline = time.monotonic() + max_s
         self._stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -55,18 +62,25 @@ class UdpRelay:
         while not self._stop.is_set() and time.monotonic() < self.deadline:
             try:
                 pkt = self.rx.recv(65536)
+                when = self.release(pkt)
+                if when is None:
+                    self.dropped += 1
+                else:
+                    self._n += 1
+                    heapq.heappush(self._heap, (when, self._n, pkt))
             except TimeoutError:
-                continue
+                pass
             except OSError:
                 return
-            if self.drop(pkt):
-                self.dropped += 1
-                continue
-            try:
-                self.tx.sendto(pkt, self.to)
-                self.forwarded += 1
-            except OSError:
-                pass
+            now = time.monotonic()
+            while self._heap and self._heap[0][0] <= now:
+                when, _, pkt = heapq.heappop(self._heap)
+                self.late += when > 0.0 and now - when > 0.02
+                try:
+                    self.tx.sendto(pkt, self.to)
+                    self.forwarded += 1
+                except OSError:
+                    pass
 
     def close(self) -> None:
         self._stop.set()

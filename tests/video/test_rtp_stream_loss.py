@@ -53,7 +53,7 @@ def test_five_seconds_of_lost_stream_are_counted_and_tracking_resumes(sitl, tmp_
             return True
         return False
 
-    relay = UdpRelay(comp_port, lose)
+    relay = UdpRelay(comp_port, lambda pkt: None if lose(pkt) else 0.0)
     args = ["--connect", f"udpin:127.0.0.1:{mav_port}", "--video", f"rtp://127.0.0.1:{comp_port}"]
     args += ["--config", str(SCENARIO), "--engage", "--no-overlay"]
     comp = CompanionProcess(args, tmp_path / "companion")
