@@ -13,6 +13,11 @@ the aircraft's roll from the camera attitude, "level" its roll and pitch, so the
 longer swings to the outside of a turn; "none" (the paper's fixed camera) keeps the full attitude.
 The mount angles then apply to the levelled frame (heading-aligned, down).
 
+Gimbal (``camera.gimbal``): a ``Pose`` may carry the camera's ``GimbalAttitude`` at that instant;
+the camera attitude is then the gimbal's, whatever ``stabilise`` says (the mount's frame is the
+gimbal frame pitched up 90 deg: pitch -90 deg, yaw 0 is the zero-mount nadir view, and a camera
+with a ``[camera.gimbal]`` table keeps zero mount angles). ``gimbal=None``: the mounts above.
+
 Pixels: OpenCV convention, pixel (u, v) has its centre at integer coordinates, so the image covers
 u in [-0.5, W - 0.5], v in [-0.5, H - 0.5]; the default principal point is ((W-1)/2, (H-1)/2) and
 the default focal length gives exactly ``hfov`` across the full image width.
@@ -40,6 +45,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from camera.gimbal import GimbalAttitude, GimbalSpec
 from infotrack.config import ConfigError, Field, read_table
 
 STABILISE = ("none", "roll", "level")
@@ -78,6 +84,9 @@ CAMERA_FIELDS: tuple[Field, ...] = (
     ),
     Field("rate_hz", float, 10.0, lo=0.0, hi=240.0, lo_open=True, doc="frame rate"),
     Field(
+        "gimbal", dict, None, doc="a two-axis gimbal (camera.gimbal.GIMBAL_FIELDS; off if absent)"
+    ),
+    Field(
         "footprint_max_range_m",
         float,
         2000.0,
@@ -88,6 +97,8 @@ CAMERA_FIELDS: tuple[Field, ...] = (
 
 # body -> camera at zero mount angles: x_c = y_b, y_c = -x_b, z_c = z_b
 _R_CB0 = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+# the mount's frame in the gimbal frame: the gimbal frame pitched up by 90 deg (Ry(pi/2))
+_R_GIMBAL_MOUNT = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
 _DISK_SIDES = 64
 
 
@@ -107,12 +118,14 @@ def euler_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class Pose:
-    """Aircraft pose: NED position (m; altitude above ground = -z) and FRD attitude (rad, ZYX)."""
+    """Aircraft pose: NED position (m; altitude above ground = -z) and FRD attitude (rad, ZYX);
+    ``gimbal``: the camera's gimbal attitude at that instant (None: the fixed mount)."""
 
     position_ned: np.ndarray
     roll: float = 0.0
     pitch: float = 0.0
     yaw: float = 0.0
+    gimbal: GimbalAttitude | None = None
 
     def __post_init__(self) -> None:
         p = np.asarray(self.position_ned, float).reshape(-1).copy()
@@ -137,6 +150,10 @@ class Pose:
     def body_to_ned(self) -> np.ndarray:
         """Rotation (3, 3) body FRD -> NED."""
         return euler_zyx(self.roll, self.pitch, self.yaw)
+
+    def with_gimbal(self, gimbal: GimbalAttitude | None) -> Pose:
+        """The same aircraft pose with the camera on this gimbal attitude."""
+        return Pose(self.position_ned, self.roll, self.pitch, self.yaw, gimbal)
 
 
 @dataclass(frozen=True, eq=False)
@@ -211,10 +228,12 @@ class CameraModel:
         rate_hz: float = 10.0,
         footprint_max_range_m: float = 2000.0,
         stabilise: str = "none",
+        gimbal: GimbalSpec | None = None,
     ) -> None:
         if stabilise not in STABILISE:
             raise ValueError(f"stabilise: expected one of {STABILISE}, got {stabilise!r}")
         self.stabilise = stabilise
+        self.gimbal = gimbal  # the gimbal's limits (the simulator moves it); None: no gimbal
         self.width = int(width)
         self.height = int(height)
         if K is None:
@@ -277,6 +296,15 @@ class CameraModel:
                     f"key '{where}.distortion': expected 4, 5 or 8 finite numbers, got {d!r}"
                 )
             dist = np.asarray(d, float)
+        gimbal = None
+        if cfg["gimbal"] is not None:
+            gimbal = GimbalSpec.from_config(cfg["gimbal"], f"{where}.gimbal")
+            for key in ("mount_roll_deg", "mount_pitch_deg", "mount_yaw_deg"):
+                if cfg[key] != 0.0:
+                    raise ConfigError(
+                        f"key '{where}.{key}': must be 0 with '{where}.gimbal' (the gimbal "
+                        "sets the camera attitude)"
+                    )
         return cls(
             w,
             h,
@@ -291,6 +319,7 @@ class CameraModel:
             rate_hz=cfg["rate_hz"],
             footprint_max_range_m=cfg["footprint_max_range_m"],
             stabilise=cfg["stabilise"],
+            gimbal=gimbal,
         )
 
     @property
@@ -357,7 +386,11 @@ class CameraModel:
 
     def mount_base(self, pose: Pose) -> np.ndarray:
         """Rotation (3, 3) of the frame the mount sits in -> NED: the body, or for a
-        stabilising mount the body with its roll (and for "level" its pitch) taken out."""
+        stabilising mount the body with its roll (and for "level" its pitch) taken out, or for a
+        pose with a gimbal attitude the gimbal frame pitched up by 90 deg."""
+        if pose.gimbal is not None:
+            g = pose.gimbal  # the gimbal frame (x along the optical axis) is ZYX (earth yaw, p, r)
+            return euler_zyx(g.roll, g.pitch, g.yaw_earth(pose.yaw)) @ _R_GIMBAL_MOUNT
         if self.stabilise == "none":
             return pose.body_to_ned()
         pitch = 0.0 if self.stabilise == "level" else pose.pitch
@@ -562,4 +595,4 @@ class CameraModel:
         return angles, inside
 
 
-__all__ = ["CAMERA_FIELDS", "CameraModel", "Footprint", "Pose", "euler_zyx"]
+__all__ = ["CAMERA_FIELDS", "CameraModel", "Footprint", "GimbalAttitude", "Pose", "euler_zyx"]

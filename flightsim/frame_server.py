@@ -20,7 +20,7 @@ from collections import deque
 import numpy as np
 
 from infotrack.config import UserError
-from infotrack.frame_wire import ENCODINGS, encode_frame
+from infotrack.frame_wire import ENCODINGS, FrameGimbal, encode_frame
 
 log = logging.getLogger(__name__)
 
@@ -109,7 +109,7 @@ class FrameServer:
         self.frames_dropped_finished = 0
         self.frames_dropped_encoder = 0
         self.running = True
-        self._pending: deque[tuple[int, float, np.ndarray]] = deque()
+        self._pending: deque[tuple[int, float, np.ndarray, FrameGimbal | None]] = deque()
         self._pending_cond = threading.Condition()
         self.accept_thread = threading.Thread(target=self._accept, name="frame-accept", daemon=True)
         self.accept_thread.start()
@@ -147,8 +147,11 @@ class FrameServer:
     def has_clients(self) -> bool:
         return bool(self._live_clients())
 
-    def publish(self, seq: int, time_s: float, image: np.ndarray) -> None:
-        """Offer one frame to every connected client; never blocks on a client or the encoder."""
+    def publish(
+        self, seq: int, time_s: float, image: np.ndarray, gimbal: FrameGimbal | None = None
+    ) -> None:
+        """Offer one frame (with the gimbal's attitude at its exposure, if there is a gimbal) to
+        every connected client; never blocks on a client or the encoder."""
         self.frames_published += 1
         if not self._live_clients():
             return
@@ -156,7 +159,8 @@ class FrameServer:
             if len(self._pending) >= self.queue_len:
                 self._pending.popleft()
                 self.frames_dropped_encoder += 1
-            self._pending.append((seq, time_s, np.array(image, dtype=np.uint8, copy=True)))
+            image = np.array(image, dtype=np.uint8, copy=True)
+            self._pending.append((seq, time_s, image, gimbal))
             self._pending_cond.notify()
 
     def _encode(self) -> None:
@@ -166,8 +170,8 @@ class FrameServer:
                     self._pending_cond.wait(0.5)
                 if not self._pending:
                     return
-                seq, time_s, image = self._pending.popleft()
-            message = encode_frame(seq, time_s, image, self.encoding, self.jpeg_quality)
+                seq, time_s, image, gimbal = self._pending.popleft()
+            message = encode_frame(seq, time_s, image, self.encoding, self.jpeg_quality, gimbal)
             for c in self._live_clients():
                 c.offer(message)
 

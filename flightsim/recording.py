@@ -7,7 +7,9 @@
   Flushed per line, so a crash loses at most the last line.
 - with ``--record``: ``camera.mp4`` (H.264, ``infotrack.video_files``: the rendered frames at the
   camera rate) and ``frames.csv``
-  (``seq,time_us``: the sequence number and sim timestamp of each video frame, in video order).
+  (``seq,time_us``: the sequence number and sim timestamp of each video frame, in video order;
+  with a gimbal also ``gimbal_pitch_rad,gimbal_yaw_rad``: its attitude at the exposure, pitch from
+  the horizon, yaw from the heading).
 """
 
 from __future__ import annotations
@@ -51,8 +53,11 @@ class TlogWriter:
             self.fh.close()
 
 
-def truth_record(time_s: float, state: Any, target: Any, mode: int, armed: bool) -> dict:
-    """One truth.jsonl line: sim time, mode, aircraft true state and target truth (SI, radians)."""
+def truth_record(
+    time_s: float, state: Any, target: Any, mode: int, armed: bool, gimbal: dict | None = None
+) -> dict:
+    """One truth.jsonl line: sim time, mode, aircraft true state and target truth (SI, radians);
+    ``gimbal`` (flightsim.gimbal.SimGimbal.record) when the camera has one."""
     rec: dict[str, Any] = {
         "time_s": float(time_s),
         "mode": int(mode),
@@ -61,6 +66,8 @@ def truth_record(time_s: float, state: Any, target: Any, mode: int, armed: bool)
     }
     if target is not None:
         rec["target"] = target.to_dict()
+    if gimbal is not None:
+        rec["gimbal"] = gimbal
     return rec
 
 
@@ -83,15 +90,21 @@ class TruthWriter:
 class VideoRecorder:
     """camera.mp4 + frames.csv (seq, sim timestamp in microseconds) of every rendered frame."""
 
-    def __init__(self, out_dir: str | Path, fps: float) -> None:
+    def __init__(self, out_dir: str | Path, fps: float, gimbal: bool = False) -> None:
         self.dir = Path(out_dir)
         self.fps = fps
+        self.gimbal = gimbal
         self.writer = None
         self.csv = (self.dir / "frames.csv").open("w", encoding="utf-8")
-        self.csv.write("seq,time_us\n")
+        self.csv.write(
+            "seq,time_us,gimbal_pitch_rad,gimbal_yaw_rad\n" if gimbal else "seq,time_us\n"
+        )
         self.count = 0
 
-    def write(self, seq: int, time_s: float, image: np.ndarray) -> None:
+    def write(
+        self, seq: int, time_s: float, image: np.ndarray, gimbal: tuple[float, float] | None = None
+    ) -> None:
+        """One frame; ``gimbal`` (pitch, yaw from the heading, radians) when recording one."""
         if self.writer is None:
             h, w = image.shape[:2]
             path = str(self.dir / "camera.mp4")
@@ -99,7 +112,11 @@ class VideoRecorder:
             if not self.writer.isOpened():
                 raise UserError(f"{path}: cannot open an MP4 writer")
         self.writer.write(image)
-        self.csv.write(f"{seq},{round(time_s * 1e6)}\n")
+        row = f"{seq},{round(time_s * 1e6)}"
+        if self.gimbal:
+            pitch, yaw = gimbal if gimbal is not None else (float("nan"), float("nan"))
+            row += f",{pitch:.6f},{yaw:.6f}"
+        self.csv.write(row + "\n")
         self.count += 1
 
     def close(self) -> None:

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from infotrack.config import UserError
+from infotrack.frame_wire import FrameGimbal
 from infotrack.mavlink.signing import load_signing_key
 
 log = logging.getLogger(__name__)
@@ -191,7 +192,9 @@ def run_command(args: argparse.Namespace) -> int:
 
     tlog = TlogWriter(out / "flight.tlog")
     truth = TruthWriter(out / "truth.jsonl")
-    recorder = VideoRecorder(out, scenario.rates.camera_hz) if args.record else None
+    recorder = None
+    if args.record:
+        recorder = VideoRecorder(out, scenario.rates.camera_hz, gimbal=sim.gimbal is not None)
     endpoint = None
     frames = None
     outs: list = []
@@ -284,16 +287,20 @@ def _loop(args, sim, endpoint, frames, outs, recorder, truth, truth_record, stop
         for fr in new_frames:
             if fr.image is None:
                 continue
+            g = fr.pose.gimbal
             if frames is not None:
-                frames.publish(fr.seq, fr.time_s, fr.image)
+                wire = (
+                    None if g is None else FrameGimbal(g.roll, g.pitch, g.yaw, g.yaw_in_earth_frame)
+                )
+                frames.publish(fr.seq, fr.time_s, fr.image, wire)
             for o in outs:
                 o.publish(fr.seq, fr.time_s, fr.image)
             if recorder is not None:
-                recorder.write(fr.seq, fr.time_s, fr.image)
+                recorder.write(fr.seq, fr.time_s, fr.image, None if g is None else (g.pitch, g.yaw))
         ap = sim.autopilot
-        truth.write(
-            truth_record(sim.time_s, sim.vehicle_state(), sim.target_truth(), ap.mode, ap.armed)
-        )
+        state = sim.vehicle_state()
+        gimbal = None if sim.gimbal is None else sim.gimbal.record(state.yaw)
+        truth.write(truth_record(sim.time_s, state, sim.target_truth(), ap.mode, ap.armed, gimbal))
         target_wall = anchor_wall + (sim.time_s - anchor_sim) / k
         delay = target_wall - time.monotonic()
         if delay > 0:
@@ -367,6 +374,7 @@ def _summary(args, scenario, seed, sim, endpoint, frames, recorder, pacing) -> d
             "attitude_targets": st.attitude_targets,
             "attitude_targets_ignored": st.attitude_targets_ignored,
             "attitude_targets_invalid": st.attitude_targets_invalid,
+            "gimbal": None if endpoint.gimbal is None else endpoint.gimbal.stats.as_dict(),
             "input_deferred": st.input_deferred,
             "signing": endpoint.signing_key is not None,
             "autopilot_targets_accepted": sim.autopilot.targets_accepted,

@@ -24,6 +24,7 @@ import numpy as np
 
 from camera.geometry import Pose
 from flightsim.autopilot import AttitudeTarget, Autopilot
+from flightsim.gimbal import SimGimbal
 from flightsim.jsbsim_vehicle import JSBSimVehicle
 from flightsim.scenario import Scenario
 from flightsim.vehicle import KinematicVehicle, Vehicle, VehicleState
@@ -36,7 +37,8 @@ CAMERAS = ("rendered", "model", "none")
 
 @dataclass(frozen=True, eq=False)
 class Frame:
-    """One camera frame: ``seq`` from 0, ``time_s`` (sim clock), the ``pose`` at that time;
+    """One camera frame: ``seq`` from 0, ``time_s`` (sim clock), the ``pose`` at that time (with
+    the gimbal's attitude when the camera has one);
     ``image`` (H, W, 3) BGR uint8 for camera="rendered" (None otherwise); ``detections`` for
     camera="model": a list of bearings (2,) radians (atan2(x_c, z_c), atan2(y_c, z_c)) in the
     camera frame, empty when the target was missed or outside the footprint (None otherwise)."""
@@ -82,6 +84,7 @@ class Simulation:
             self.vehicle = KinematicVehicle(scenario.aircraft.kinematic)
         self.autopilot = Autopilot(scenario.autopilot)
         self.camera = scenario.camera
+        self.gimbal = None if self.camera.gimbal is None else SimGimbal(self.camera.gimbal)
         self.target = TargetMotion(scenario.roads, scenario.target)
         self.renderer = None
         if camera == "rendered":
@@ -116,6 +119,8 @@ class Simulation:
         self._state = self.vehicle.reset(sc.initial, sc.wind, vseed)
         self.autopilot.reset(self._state, self.vehicle.trim_controls(), sc.initial_mode)
         self.target.reset(np.random.default_rng(target_ss))
+        if self.gimbal is not None:
+            self.gimbal.reset(self._state.yaw)
         self._ticks = 0
         self._seq = 0
         self._next_frame = 1
@@ -143,6 +148,8 @@ class Simulation:
         controls = self.autopilot.update(self.time_s, state, self.dt)
         self._state = self.vehicle.advance(controls, self.dt)
         self._ticks += 1
+        if self.gimbal is not None:
+            self.gimbal.advance(self.dt, self._state)
         if self._state.altitude_m <= 0.0:
             self.crashed = True
         frames = []
@@ -185,9 +192,14 @@ class Simulation:
         }
         return StepResult(self.time_s, state, frames, self.target_truth(), done, False, info)
 
+    def camera_pose(self) -> Pose:
+        """The pose frames are taken with now: the aircraft's, with the gimbal's attitude."""
+        pose = self.vehicle_state().pose()
+        return pose if self.gimbal is None else pose.with_gimbal(self.gimbal.attitude())
+
     def _capture(self) -> Frame:
         state = self.vehicle_state()
-        pose = state.pose()
+        pose = self.camera_pose()
         truth = self.target.at(state.time_s)
         seq = self._seq
         self._seq += 1

@@ -74,6 +74,7 @@ class CommandEndpoint(Protocol):
     stats: EndpointStats
     guidance: Guidance
     telemetry: Telemetry
+    commands: dict[int, Callable[[CommandEndpoint, Command], int]]  # COMMANDS and the gimbal's
 
     def for_us(self, msg: Any) -> bool: ...
     def send(self, link: Link, msg: Any) -> None: ...
@@ -103,7 +104,7 @@ def on_command(ep: CommandEndpoint, link: Link, msg: Any) -> None:
         p += [msg.x, msg.y, msg.z]
     else:
         p += [msg.param5, msg.param6, msg.param7]
-    handler = COMMANDS.get(cmd)
+    handler = ep.commands.get(cmd)
     command = Command(link, msg, p, is_int)
     if handler is None:
         ep.stats.commands_unsupported += 1
@@ -111,7 +112,7 @@ def on_command(ep: CommandEndpoint, link: Link, msg: Any) -> None:
     else:
         try:
             result = handler(ep, command)
-        except (ValueError, OverflowError):  # int(NaN), int(inf): absurd parameters
+        except (ValueError, OverflowError, TypeError):  # int(NaN), int(inf): absurd parameters
             ep.stats.bad_packets += 1
             command.follow_up.clear()
             result = mavlink.MAV_RESULT_DENIED

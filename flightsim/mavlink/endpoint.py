@@ -4,7 +4,8 @@ It copies what a client of ArduPlane notices: HEARTBEAT with ArduPlane's base_mo
 message streams grouped as ArduPilot's SRn_ streams (changeable per link by REQUEST_DATA_STREAM,
 MAV_CMD_SET_MESSAGE_INTERVAL and the SRn_ parameters), MAV_CMD_REQUEST_MESSAGE, TIMESYNC,
 AUTOPILOT_VERSION, a small parameter table, MAVLink FTP answered with NAK, COMMAND_ACK for every
-COMMAND_LONG/COMMAND_INT, and SET_ATTITUDE_TARGET read with ArduPlane's type_mask (GUIDED only).
+COMMAND_LONG/COMMAND_INT, SET_ATTITUDE_TARGET read with ArduPlane's type_mask (GUIDED only), and
+with a ``[camera.gimbal]`` the Gimbal Protocol v2 of ArduPilot's mount (flightsim.mavlink.gimbal).
 Time in every message (time_boot_ms, TIMESYNC) is sim time. Bad packets are counted and skipped.
 
 The endpoint is driven by the caller: ``service()`` once per autopilot tick reads everything
@@ -25,9 +26,16 @@ from collections.abc import Callable, Sequence
 from functools import partial
 from typing import Any
 
-from flightsim.mavlink.commands import Guidance, on_attitude_target, on_command, on_set_mode
+from flightsim.mavlink.commands import (
+    COMMANDS,
+    Guidance,
+    on_attitude_target,
+    on_command,
+    on_set_mode,
+)
 from flightsim.mavlink.common import EndpointStats, SimLike, mavlink, mavutil
 from flightsim.mavlink.ftp import ftp_nak
+from flightsim.mavlink.gimbal import GimbalManager
 from flightsim.mavlink.params import ParamTable, arduplane_params
 from flightsim.mavlink.streams import Link, request_data_stream
 from flightsim.mavlink.telemetry import Telemetry
@@ -88,6 +96,12 @@ class MavlinkEndpoint:
             log, "unsigned, wrongly signed or replayed MAVLink packets"
         )
         self.telemetry = Telemetry(sim, home)
+        self.commands = dict(COMMANDS)
+        # the gimbal manager, only with a [camera.gimbal] (else none of its messages is answered)
+        self.gimbal = None if getattr(sim, "gimbal", None) is None else GimbalManager(sim)
+        if self.gimbal is not None:
+            self.telemetry.extra.update(self.gimbal.builders())
+            self.commands.update(self.gimbal.commands())
         self.links: list[Link] = []
         for i, url in enumerate(urls):
             self.links.append(self._open(i, parse_link_url(url)))
@@ -116,6 +130,8 @@ class MavlinkEndpoint:
             "FILE_TRANSFER_PROTOCOL": self._on_ftp,
             "MISSION_REQUEST_LIST": self._on_mission_list,
         }
+        if self.gimbal is not None:
+            self._handlers.update(self.gimbal.message_handlers(self.for_us))
 
     # ---------------------------------------------------------------- links
     def _open(self, index: int, url: str) -> Link:

@@ -23,7 +23,11 @@ STREAM_GROUPS: dict[str, tuple[int, tuple[str, ...], float]] = {
     ),
     "EXTRA1": (mavlink.MAV_DATA_STREAM_EXTRA1, ("ATTITUDE",), 4.0),
     "EXTRA2": (mavlink.MAV_DATA_STREAM_EXTRA2, ("VFR_HUD",), 4.0),
-    "EXTRA3": (mavlink.MAV_DATA_STREAM_EXTRA3, ("SYSTEM_TIME", "WIND"), 1.0),
+    "EXTRA3": (
+        mavlink.MAV_DATA_STREAM_EXTRA3,
+        ("SYSTEM_TIME", "WIND", "GIMBAL_DEVICE_ATTITUDE_STATUS"),
+        1.0,
+    ),
 }
 # Messages outside the stream groups: default interval in seconds (None = only on request).
 FIXED_DEFAULTS: dict[str, float | None] = {
@@ -32,7 +36,11 @@ FIXED_DEFAULTS: dict[str, float | None] = {
     "ATTITUDE_QUATERNION": None,
     "AUTOPILOT_VERSION": None,
     "PROTOCOL_VERSION": None,
+    "GIMBAL_MANAGER_STATUS": 1.0,
+    "GIMBAL_MANAGER_INFORMATION": None,
+    "GIMBAL_DEVICE_INFORMATION": None,
 }
+# (a message the endpoint cannot build, a gimbal's without a gimbal, is never sent)
 
 
 class Link:

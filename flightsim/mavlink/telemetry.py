@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -26,6 +27,7 @@ class Telemetry:
         self.sim = sim
         self.home = home
         self.unix_base_s = time.time()  # SYSTEM_TIME unix time = wall clock at start + sim time
+        self.extra: dict[str, Callable[[], Any]] = {}  # builders of other components (gimbal)
 
     @property
     def time_boot_ms(self) -> int:
@@ -33,11 +35,11 @@ class Telemetry:
 
     def knows(self, name: str) -> bool:
         """True if the endpoint can send the message of this MAVLink name."""
-        return hasattr(self, "_msg_" + name.lower())
+        return name in self.extra or hasattr(self, "_msg_" + name.lower())
 
     def build(self, name: str) -> Any | None:
         """The message of this MAVLink name as of now (None if the endpoint cannot send it)."""
-        builder = getattr(self, "_msg_" + name.lower(), None)
+        builder = self.extra.get(name) or getattr(self, "_msg_" + name.lower(), None)
         return None if builder is None else builder()
 
     def _state(self) -> Any:
