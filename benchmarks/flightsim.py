@@ -1,13 +1,16 @@
 """Flight-simulator benchmark: speed of the lockstep simulation and quality of the autopilot.
 
-Usage: ``python benchmarks/flightsim.py --json PATH [--scenario paper-sim2] [--quick]``.
+Usage: ``python benchmarks/flightsim.py --json PATH [--scenario paper-sim2] [--quick]
+[--timing-only]`` (``--timing-only``: the realtime factors alone, not the autopilot figures).
 
 Keys written (scenario paper-sim2 unless told: our JSBSim aircraft at 150 m / 20 m/s, no wind):
 - ``realtime_factor_jsbsim``: simulated / wall seconds of ``Simulation.tick()`` with JSBSim at
   120 Hz and the autopilot at 50 Hz, camera "none" (120 s of GUIDED roll steps).
 - ``realtime_factor_jsbsim_camera``: the same with camera "rendered" (10 frames/s of
   ``camera.render``, 640x480), 60 s after a 10 s warm-up (tile cache filled as flown);
-  ``realtime_factor_jsbsim_camera_cold`` includes the warm-up.
+  ``realtime_factor_jsbsim_camera_cold`` includes the warm-up; ``camera_render_ms_per_frame``:
+  the mean wall time of one ``render`` call in the steady part (the rest of the step is physics
+  and autopilot); ``cv2_threads``: OpenCV's thread count (its warp uses them).
 - ``realtime_factor_kinematic``: the kinematic vehicle, camera "none".
 - ``roll_step_rise_s``: 10-90 % rise of a 10 deg -> -20 deg GUIDED roll step.
 - ``roll_tracking_rmse_deg``: 30 random roll setpoints in +-30 deg held 5 s, the first 1 s of
@@ -31,6 +34,7 @@ import sys
 import time
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 # this file is named flightsim.py: keep its directory off the path so `flightsim` is the package
@@ -43,8 +47,30 @@ from flightsim.sim import Simulation  # noqa: E402
 from infotrack.runlog import report_json  # noqa: E402
 
 
-def realtime_factor(sim: Simulation, seconds: float, warmup_s: float = 0.0) -> tuple[float, float]:
-    """(steady, including warm-up) simulated/wall seconds of ``tick()`` under GUIDED roll steps."""
+class RenderTimer:
+    """Wraps a renderer's ``render`` and adds up its wall time while ``counting``."""
+
+    def __init__(self, renderer) -> None:
+        self.inner = renderer.render
+        self.counting = False
+        self.seconds = 0.0
+        self.frames = 0
+        renderer.render = self
+
+    def __call__(self, *args, **kwargs):
+        t0 = time.perf_counter()
+        out = self.inner(*args, **kwargs)
+        if self.counting:
+            self.seconds += time.perf_counter() - t0
+            self.frames += 1
+        return out
+
+
+def realtime_factor(
+    sim: Simulation, seconds: float, warmup_s: float = 0.0, timer: RenderTimer | None = None
+) -> tuple[float, float]:
+    """(steady, including warm-up) simulated/wall seconds of ``tick()`` under GUIDED roll steps;
+    ``timer`` counts the render calls of the steady part."""
     sim.reset()
     targets = [math.radians(a) for a in (20.0, -20.0, 10.0, -30.0)]
     hz = sim.scenario.rates.autopilot_hz
@@ -55,6 +81,8 @@ def realtime_factor(sim: Simulation, seconds: float, warmup_s: float = 0.0) -> t
     for k in range(round(total * hz)):
         if k == round(warmup_s * hz):
             t_steady = time.perf_counter()
+            if timer is not None:
+                timer.counting = True
         if k % 50 == 0:
             sim.autopilot.set_attitude_target(sim.time_s, targets[(k // 500) % len(targets)])
         sim.tick()
@@ -99,19 +127,29 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, required=True, help="write the results here")
     ap.add_argument("--scenario", default="paper-sim2")
     ap.add_argument("--quick", action="store_true", help="shorter timing runs")
+    ap.add_argument("--timing-only", action="store_true", help="no autopilot figures")
     args = ap.parse_args(argv)
     sc = load_scenario(args.scenario)
-    res: dict[str, object] = {"scenario": str(sc.path), "load_before": os.getloadavg()}
+    res: dict[str, object] = {
+        "scenario": str(sc.path),
+        "load_before": os.getloadavg(),
+        "cv2_threads": cv2.getNumThreads(),
+    }
     scale = 0.25 if args.quick else 1.0
     sim = Simulation(sc, "jsbsim", "none")
     res["realtime_factor_jsbsim"], _ = realtime_factor(sim, 120.0 * scale)
     sim = Simulation(sc, "jsbsim", "rendered")
-    steady, cold = realtime_factor(sim, 60.0 * scale, warmup_s=10.0)
+    timer = RenderTimer(sim.renderer)
+    steady, cold = realtime_factor(sim, 60.0 * scale, warmup_s=10.0, timer=timer)
     res["realtime_factor_jsbsim_camera"] = steady
     res["realtime_factor_jsbsim_camera_cold"] = cold
+    res["camera_render_ms_per_frame"] = 1e3 * timer.seconds / max(timer.frames, 1)
     sim = Simulation(sc, "kinematic", "none")
     res["realtime_factor_kinematic"], _ = realtime_factor(sim, 120.0 * scale)
     res["load_after_timing"] = os.getloadavg()
+    if args.timing_only:
+        report_json(res, args.json)
+        return 0
     res.update(autopilot_figures(sc, "jsbsim"))
     res.update(ten_minute_flight(sc))
     res.update(autopilot_figures(sc, "kinematic", "kinematic_"))

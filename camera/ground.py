@@ -26,7 +26,7 @@ import numpy as np
 from camera.distractors import CELL_M, MAX_DISTRACTOR_M, Distractor, random_distractor
 from camera.noise import hash_uniform, interp_matrix
 from camera.render_config import RENDER_FIELDS
-from camera.target import TargetAppearance
+from camera.target import TargetAppearance, box_corners
 from infotrack.config import read_table
 from infotrack.roads import RoadNetwork
 
@@ -51,8 +51,10 @@ class GroundScene:
         tile_cache_mb: float = 256.0,
         distractors: bool = True,
         distractor_density_per_ha: float = 6.0,
+        reference: bool = False,
     ) -> None:
         self.roads = roads
+        self.reference = bool(reference)  # the original per-distractor drawing (tests compare)
         self.seed = int(seed)
         self.texel_m = float(texel_m)
         self.tile_px = int(tile_px)
@@ -63,6 +65,7 @@ class GroundScene:
         self._tiles: OrderedDict[tuple[int, int, int], np.ndarray] = OrderedDict()
         self._cells: dict[tuple[int, int], list[Distractor]] = {}
         self._details: dict[int, np.ndarray] = {}
+        self._upsampled: np.ndarray | None = None
         a, b = roads.segments
         widths = []
         for road in roads.roads:
@@ -153,7 +156,7 @@ class GroundScene:
 
         kn, fn, n0, nn = axis(north)
         ke, fe, e0, ne = axis(east)
-        gi, gj = np.meshgrid(np.arange(nn) + n0, np.arange(ne) + e0, indexing="ij")
+        gi, gj = (np.arange(nn) + n0)[:, None], (np.arange(ne) + e0)[None, :]  # broadcast
         v = (hash_uniform(self.seed, salt, gi, gj) - 0.5).astype(np.float32)
         rows = v[kn] + (v[kn + 1] - v[kn]) * fn[:, None]
         out = rows[:, ke] + (rows[:, ke + 1] - rows[:, ke]) * fe[None, :]
@@ -207,14 +210,17 @@ class GroundScene:
         coarse += (soil_c - coarse) * m
         # texel centre x + 0.5 lies at sample coordinate (x + 0.5) / _COARSE
         a = 1.0 / _COARSE
+        if self._upsampled is None:  # reused: a fresh float image per tile costs page faults
+            self._upsampled = np.empty((self.tile_px, self.tile_px, 3), np.float32)
         up = cv2.warpAffine(
             np.ascontiguousarray(coarse),
             np.array([[a, 0.0, 0.5 * a], [0.0, a, 0.5 * a]]),
             (self.tile_px, self.tile_px),
+            dst=self._upsampled,
             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
             borderMode=cv2.BORDER_REPLICATE,
         )
-        tile = cv2.convertScaleAbs(cv2.multiply(up, self._detail(level)))
+        tile = cv2.convertScaleAbs(cv2.multiply(up, self._detail(level), dst=up))
         self._draw_roads(tile, level, i, j)
         if self.distractors:
             self._draw_distractors(tile, level, i, j)
@@ -258,6 +264,29 @@ class GroundScene:
                 )
 
     def _draw_distractors(self, tile: np.ndarray, level: int, i: int, j: int) -> None:
+        """The distractors over the tile, in cell order: their boxes in one array operation,
+        one fill per box that reaches the tile (``_draw_distractors_reference`` box by box)."""
+        if self.reference:
+            self._draw_distractors_reference(tile, level, i, j)
+            return
+        size = self.tile_size_m(level)
+        lo = np.array([i * size, j * size])
+        near = self.distractors_near(lo, lo + size)
+        if not near:
+            return
+        boxes = box_corners(
+            np.array([d.centre_ne for d in near]),
+            np.array([d.heading_rad for d in near]),
+            np.array([d.length_m for d in near]),
+            np.array([d.width_m for d in near]),
+        )
+        quads = self._to_texel(boxes.reshape(-1, 2), level, i, j).reshape(-1, 4, 2)
+        outside = np.all(quads < -2, axis=(1, 2)) | np.all(quads > self.tile_px + 2, axis=(1, 2))
+        fixed = np.round(quads * 8).astype(np.int32)
+        for k in np.flatnonzero(~outside):
+            cv2.fillConvexPoly(tile, fixed[k], near[k].colour_bgr, cv2.LINE_AA, 3)
+
+    def _draw_distractors_reference(self, tile: np.ndarray, level: int, i: int, j: int) -> None:
         size = self.tile_size_m(level)
         lo = np.array([i * size, j * size])
         for d in self.distractors_near(lo, lo + size):
@@ -274,12 +303,17 @@ class GroundScene:
     ) -> tuple[int, int, int, int, int]:
         """Mosaic key (level, i0, i1, j0, j1): the tiles covering the north/east box [lo, hi]
         at the finest level whose texels keep the box within ``max_texels`` on a side."""
-        extent = float(np.max(np.asarray(hi) - np.asarray(lo)))
+        (lo_n, lo_e), (hi_n, hi_e) = (float(v) for v in lo), (float(v) for v in hi)
+        extent = max(hi_n - lo_n, hi_e - lo_e)  # floats, not arrays: once a frame
         level = max(0, math.ceil(math.log2(max(extent / (max_texels * self.texel_m), 1e-9))))
         size = self.tile_size_m(level)
-        i0, j0 = np.floor(np.asarray(lo) / size).astype(int)
-        i1, j1 = np.floor(np.asarray(hi) / size).astype(int)
-        return level, int(i0), int(i1), int(j0), int(j1)
+        return (
+            level,
+            math.floor(lo_n / size),
+            math.floor(hi_n / size),
+            math.floor(lo_e / size),
+            math.floor(hi_e / size),
+        )
 
     def mosaic_origin(self, key: tuple[int, int, int, int, int]) -> tuple[float, float, float]:
         """(north of the top edge, east of the left edge, texel size) of mosaic ``key``."""
@@ -287,11 +321,35 @@ class GroundScene:
         size = self.tile_size_m(level)
         return (i1 + 1) * size, j0 * size, self.texel_m * 2**level
 
-    def mosaic(self, level: int, i0: int, i1: int, j0: int, j1: int) -> np.ndarray:
-        """Tiles i0..i1 (north index) x j0..j1 (east index) assembled, north at the top."""
+    def mosaic(
+        self,
+        level: int,
+        i0: int,
+        i1: int,
+        j0: int,
+        j1: int,
+        channels: int = 3,
+        previous: tuple[tuple[int, int, int, int, int], np.ndarray] | None = None,
+    ) -> np.ndarray:
+        """Tiles i0..i1 (north index) x j0..j1 (east index) assembled, north at the top; with
+        ``channels`` 4 as BGRA (OpenCV warps four channels faster than three, with the same
+        BGR values). ``previous`` (key, mosaic) of the same channels: its tiles are copied from
+        it instead of looked up and converted again (the frames' mosaics overlap)."""
         t = self.tile_px
-        out = np.empty(((i1 - i0 + 1) * t, (j1 - j0 + 1) * t, 3), np.uint8)
+        out = np.empty(((i1 - i0 + 1) * t, (j1 - j0 + 1) * t, channels), np.uint8)
+        (old_level, pi0, pi1, pj0, pj1), old = previous or ((-1, 0, -1, 0, -1), None)
+        reuse = old is not None and old_level == level and old.shape[2] == channels
         for a, i in enumerate(range(i1, i0 - 1, -1)):
             for b, j in enumerate(range(j0, j1 + 1)):
-                out[a * t : (a + 1) * t, b * t : (b + 1) * t] = self.tile(level, i, j)
+                block = out[a * t : (a + 1) * t, b * t : (b + 1) * t]
+                key = (level, i, j)
+                if reuse and pi0 <= i <= pi1 and pj0 <= j <= pj1 and key in self._tiles:
+                    self._tiles.move_to_end(key)  # the cache sees the same uses as ever
+                    oa, ob = pi1 - i, j - pj0
+                    block[:] = old[oa * t : (oa + 1) * t, ob * t : (ob + 1) * t]
+                    continue
+                tile = self.tile(level, i, j)
+                if channels == 4:  # OpenCV's channel copy: numpy's strided one is 50x slower
+                    tile = cv2.cvtColor(tile, cv2.COLOR_BGR2BGRA)
+                block[:] = tile
         return out

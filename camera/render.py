@@ -5,6 +5,10 @@ ground-to-image homography (cv2.warpPerspective), paints sky where rays miss the
 beyond ``max_range_m``, draws the target as an oriented box from its projected corners with exact
 sub-pixel area coverage (supersampled in a small window), applies the lens distortion (remap),
 then optional exposure, blur and sensor noise.
+
+The fast path (``render``) draws into one reused four-channel frame (so a renderer serves one
+caller at a time, as the simulator's capture does) and returns a new BGR array;
+``render_reference`` is the first, three-channel path, kept to test the fast one against.
 """
 
 from __future__ import annotations
@@ -61,6 +65,7 @@ class SceneRenderer:
         blur_sigma_px: float = 0.0,
         exposure_gain: float = 1.0,
         exposure_jitter: float = 0.0,
+        reference: bool = False,
     ) -> None:
         self.camera = camera
         self.scene = scene
@@ -72,6 +77,25 @@ class SceneRenderer:
         self.blur_sigma_px = float(blur_sigma_px)
         self.exposure_gain = float(exposure_gain)
         self.exposure_jitter = float(exposure_jitter)
+        self.reference = bool(reference)  # render_reference: the original three-channel path
+        self._frame_bgra: np.ndarray | None = None  # the fast path's reused 4-channel frame
+        w, h = camera.width, camera.height
+        self._corners_h = np.array(  # the image corners (u, v, 1): the sky test's polygon
+            [[-0.5, -0.5, 1.0], [w - 0.5, -0.5, 1.0], [w - 0.5, h - 0.5, 1.0], [-0.5, h - 0.5, 1.0]]
+        )
+        # inward unit normals (4, 3) of the planes through the camera and the image sides moved
+        # 3 pixels out: line l . (u, v, 1) >= 0 inside is the plane (K^T l) . x >= 0
+        m = 3.0
+        sides = np.array(
+            [
+                [1.0, 0.0, 0.5 + m],
+                [-1.0, 0.0, w - 0.5 + m],
+                [0.0, 1.0, 0.5 + m],
+                [0.0, -1.0, h - 0.5 + m],
+            ]
+        )
+        normals = sides @ camera.K
+        self._side_normals = normals / np.linalg.norm(normals, axis=1, keepdims=True)
         self._mosaic_key: tuple[int, ...] | None = None
         self._mosaic: np.ndarray | None = None
         self._noise_bank: tuple[np.ndarray, np.ndarray] | None = None
@@ -119,13 +143,23 @@ class SceneRenderer:
         R, C = self.camera.world_to_camera(pose)
         return self.camera.K @ np.column_stack([R[:, 0], R[:, 1], -R @ C])
 
+    def _image_to_mosaic(self, R: np.ndarray, C: np.ndarray, key: tuple[int, ...]) -> np.ndarray:
+        """Inverse (3, 3) of ground_to_image composed with the texel -> ground map of mosaic
+        ``key``: the matrix the warp takes. Texel (col, row) lies at north = top - (row + 0.5)
+        s, east = left + (col + 0.5) s."""
+        top, left, s = self.scene.mosaic_origin(key)
+        texel_to_ground = np.array([[0.0, -s, top - 0.5 * s], [s, 0.0, left + 0.5 * s], [0, 0, 1]])
+        columns = R.copy()  # (R[:, 0], R[:, 1], -R @ C) as ground_to_image stacks them
+        columns[:, 2] = -R @ C
+        return np.linalg.inv(self.camera.K @ columns @ texel_to_ground)
+
     def _ground(self, pose: Pose) -> np.ndarray:
         h, w = self.camera.height, self.camera.width
         fp = self.camera.footprint(pose, max_range_m=self.max_range_m)
         if fp.empty:
             return np.full((h, w, 3), self.haze_bgr, np.uint8)
         key = self.scene.cover(fp.polygon.min(axis=0), fp.polygon.max(axis=0), MAX_MOSAIC)
-        if key != self._mosaic_key:
+        if key != self._mosaic_key or self._mosaic is None or self._mosaic.shape[2] != 3:
             self._mosaic = self.scene.mosaic(*key)
             self._mosaic_key = key
         # texel (col, row) -> ground (north, east): north = top - (row + 0.5) s, east = left + ...
@@ -175,7 +209,7 @@ class SceneRenderer:
         sub = _inset_convex((px - [x0 - 0.5, y0 - 0.5]) * ss - 0.5, 0.5) * 16
         cv2.fillConvexPoly(mask, np.round(sub).astype(np.int32), 255, cv2.LINE_8, 4)
         alpha = cv2.resize(mask, (x1 - x0 + 1, y1 - y0 + 1), interpolation=cv2.INTER_AREA)
-        roi = img[y0 : y1 + 1, x0 : x1 + 1]
+        roi = img[y0 : y1 + 1, x0 : x1 + 1, :3]  # BGR of a BGR or BGRA frame
         a = alpha.astype(np.float32)[..., None] * (1.0 / 255.0)
         colour = np.asarray(self.target.colour_bgr, np.float32)
         roi[:] = np.clip(roi * (1.0 - a) + colour * a + 0.5, 0, 255).astype(np.uint8)
@@ -194,6 +228,60 @@ class SceneRenderer:
             )
         return self._noise_bank
 
+    def _gain(self, rng: np.random.Generator | None) -> float:
+        """The frame's exposure gain (its jitter drawn from ``rng``)."""
+        gain = self.exposure_gain
+        if rng is not None and self.exposure_jitter > 0.0:
+            gain *= math.exp(self.exposure_jitter * float(rng.standard_normal()))
+        return gain
+
+    def _noise_windows(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """The frame's (positive, negative) noise: windows of the bank at an offset from ``rng``."""
+        pos, neg = self._noise()
+        dy, dx = (int(v) for v in rng.integers(0, 64, 2))
+        h, w = self.camera.height, self.camera.width
+        return pos[dy : dy + h, dx : dx + w], neg[dy : dy + h, dx : dx + w]
+
+    def _ground_bgra(self, pose: Pose, R: np.ndarray, C: np.ndarray) -> np.ndarray:
+        """``_ground`` into the reused (H, W, 4) BGRA frame from a four-channel mosaic: the same
+        BGR values (OpenCV's four-channel warp is the faster one), no per-frame allocation."""
+        h, w = self.camera.height, self.camera.width
+        if self._frame_bgra is None:
+            self._frame_bgra = np.zeros((h, w, 4), np.uint8)
+        buf = self._frame_bgra
+        haze = (*self.haze_bgr, 0.0)
+        fp = self.camera.footprint(pose, max_range_m=self.max_range_m)
+        if fp.empty:
+            buf[:] = haze
+            return buf
+        key = self.scene.cover(fp.polygon.min(axis=0), fp.polygon.max(axis=0), MAX_MOSAIC)
+        if key != self._mosaic_key or self._mosaic is None or self._mosaic.shape[2] != 4:
+            previous = None if self._mosaic is None else (self._mosaic_key, self._mosaic)
+            self._mosaic = self.scene.mosaic(*key, channels=4, previous=previous)
+            self._mosaic_key = key
+        return cv2.warpPerspective(
+            self._mosaic,
+            self._image_to_mosaic(R, C, key),
+            (w, h),
+            dst=buf,
+            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+            borderMode=cv2.BORDER_CONSTANT,
+            borderValue=haze,
+        )
+
+    def _sky_in_view(self, R: np.ndarray) -> bool:
+        """False when every image corner ray points below the horizon: ``_paint_sky`` would
+        clip its polygon to nothing (the same test, without the clipping)."""
+        return bool(np.any(self._corners_h @ -(R[:, 2] @ self.camera.K_inv) >= 0.0))
+
+    def _target_may_show(self, R: np.ndarray, C: np.ndarray, target_ne: np.ndarray) -> bool:
+        """False when the target's centre lies outside a side of the frustum (the image grown by
+        3 pixels) by more than the box's half-diagonal: then every corner projects outside that
+        margin or lies behind the camera, and ``draw_target`` would draw nothing."""
+        centre = R[:, :2] @ target_ne - R @ C  # camera coordinates of the centre
+        radius = 0.5 * math.hypot(self.target.length_m, self.target.width_m)
+        return bool(np.all(self._side_normals @ centre >= -(radius + 1e-6)))
+
     # ---- frame ----------------------------------------------------------------------------
     def render(
         self,
@@ -203,7 +291,45 @@ class SceneRenderer:
         rng: np.random.Generator | None = None,
     ) -> np.ndarray:
         """One (H, W, 3) uint8 BGR frame; ``target_ne`` None draws no target. Noise and exposure
-        jitter are drawn from ``rng`` (none without it, so the same call gives the same frame)."""
+        jitter are drawn from ``rng`` (none without it, so the same call gives the same frame).
+
+        Drawn in a reused four-channel frame, copied out as BGR, post-processed in place: equal
+        pixel for pixel to ``render_reference`` (tests/camera/test_render_fast.py)."""
+        if self.reference:
+            return self.render_reference(pose, target_ne, target_heading_rad, rng)
+        R, C = self.camera.world_to_camera(pose)
+        buf = self._ground_bgra(pose, R, C)
+        if self._sky_in_view(R):
+            self._paint_sky(buf, pose)
+        if target_ne is not None and pose.altitude_m > 0.0:
+            ne = np.asarray(target_ne, float)
+            if self._target_may_show(R, C, ne):
+                self.draw_target(buf, pose, ne, float(target_heading_rad))
+        if self._maps is not None:
+            buf = cv2.remap(
+                buf, self._maps[0], self._maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+            )
+        img = cv2.cvtColor(buf, cv2.COLOR_BGRA2BGR)  # a new array: the caller keeps the frame
+        gain = self._gain(rng)
+        if gain != 1.0:
+            cv2.convertScaleAbs(img, dst=img, alpha=gain)
+        if self.blur_sigma_px > 0.0:
+            img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma_px)
+        if rng is not None and self.noise_sigma > 0.0:
+            pos, neg = self._noise_windows(rng)
+            cv2.add(img, pos, dst=img)
+            cv2.subtract(img, neg, dst=img)
+        return img
+
+    def render_reference(
+        self,
+        pose: Pose,
+        target_ne: np.ndarray | None,
+        target_heading_rad: float = 0.0,
+        rng: np.random.Generator | None = None,
+    ) -> np.ndarray:
+        """``render`` as first written (three channels, a new array per step): the reference
+        the fast path is tested against."""
         img = self._ground(pose)
         self._paint_sky(img, pose)
         if target_ne is not None and pose.altitude_m > 0.0:
@@ -212,20 +338,14 @@ class SceneRenderer:
             img = cv2.remap(
                 img, self._maps[0], self._maps[1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
             )
-        gain = self.exposure_gain
-        if rng is not None and self.exposure_jitter > 0.0:
-            gain *= math.exp(self.exposure_jitter * float(rng.standard_normal()))
+        gain = self._gain(rng)
         if gain != 1.0:
             img = cv2.convertScaleAbs(img, alpha=gain)
         if self.blur_sigma_px > 0.0:
             img = cv2.GaussianBlur(img, (0, 0), self.blur_sigma_px)
         if rng is not None and self.noise_sigma > 0.0:
-            pos, neg = self._noise()
-            dy, dx = (int(v) for v in rng.integers(0, 64, 2))
-            h, w = self.camera.height, self.camera.width
-            img = cv2.subtract(
-                cv2.add(img, pos[dy : dy + h, dx : dx + w]), neg[dy : dy + h, dx : dx + w]
-            )
+            pos, neg = self._noise_windows(rng)
+            img = cv2.subtract(cv2.add(img, pos), neg)
         return img
 
     def target_pixels(

@@ -55,3 +55,28 @@ class TargetAppearance:
                 -hl * fwd - hw * right,
             ]
         )
+
+
+def box_corners(
+    centre_ne: np.ndarray, heading_rad: np.ndarray, length_m: np.ndarray, width_m: np.ndarray
+) -> np.ndarray:
+    """Ground corners (N, 4, 2) of N boxes at once, equal bit for bit to ``corners`` of each
+    (the same operations in the same order; cos and sin from ``math`` as there), so that the
+    ground tiles draw their distractors without a Python call per box."""
+    centre = np.asarray(centre_ne, float).reshape(-1, 2)
+    heading = np.asarray(heading_rad, float).reshape(-1)
+    c = np.array([math.cos(h) for h in heading]).reshape(-1, 1)
+    s = np.array([math.sin(h) for h in heading]).reshape(-1, 1)
+    fwd, right = np.hstack([c, s]), np.hstack([-s, c])
+    hl = (0.5 * np.asarray(length_m, float)).reshape(-1, 1)
+    hw = (0.5 * np.asarray(width_m, float)).reshape(-1, 1)
+    offsets = np.stack(
+        [
+            hl * fwd - hw * right,
+            hl * fwd + hw * right,
+            -hl * fwd + hw * right,
+            -hl * fwd - hw * right,
+        ],
+        axis=1,
+    )
+    return centre[:, None, :] + offsets

@@ -8,6 +8,7 @@ as autopilots do for local offsets. It is exact in altitude and better than 1 m 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -37,6 +38,17 @@ class Home:
 def geodetic_to_ned(lat_deg, lon_deg, alt_m, home: Home) -> np.ndarray:
     """Return NED metres (..., 3) of geodetic points relative to ``home``."""
     mn, me = home.metres_per_radian()
+    if type(lat_deg) is float and type(lon_deg) is float and type(alt_m) is float:
+        # one point in Python floats (the simulator's state at 50 Hz): the same operations
+        # without 0-d arrays, which cost 20 us a call
+        dlon_deg = (lon_deg - home.lon_deg + 180.0) % 360.0 - 180.0
+        return np.array(
+            [
+                math.radians(lat_deg - home.lat_deg) * mn,
+                math.radians(dlon_deg) * me,
+                home.alt_m - alt_m,
+            ]
+        )
     dlon = (np.asarray(lon_deg, float) - home.lon_deg + 180.0) % 360.0 - 180.0
     return np.stack(
         [

@@ -158,3 +158,18 @@ def test_rendered_frames_reproducible(scenario):
     a = Simulation(scenario, "kinematic", "rendered").step(None).frames
     b = Simulation(scenario, "kinematic", "rendered").step(None).frames
     assert all(np.array_equal(x.image, y.image) for x, y in zip(a, b, strict=True))
+
+
+def test_rendered_frames_equal_the_reference_renderer(scenario):
+    """The lockstep frames of a banked JSBSim flight from the renderer's fast path are those of
+    its reference path (camera/render.py), pixel for pixel, noise included."""
+    pytest.importorskip("camera.render")
+    fast = Simulation(scenario, "jsbsim", "rendered")
+    ref = Simulation(scenario, "jsbsim", "rendered")
+    ref.renderer.reference = ref.renderer.scene.reference = True
+    a = [f for r in fly(fast, 4, steps=3) for f in r.frames]
+    b = [f for r in fly(ref, 4, steps=3) for f in r.frames]
+    assert len(a) == len(b) == 30
+    assert any(abs(f.pose.roll) > 0.2 for f in a)  # banked frames among them
+    for x, y in zip(a, b, strict=True):
+        np.testing.assert_array_equal(x.image, y.image)

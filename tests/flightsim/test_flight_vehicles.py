@@ -118,3 +118,21 @@ def test_aircraft_stalls_well_below_cruise():
     for speed in (10.5, 35.0):  # below the stall / above the top speed: no level trim
         with pytest.raises(ConfigError, match=r"initial\.airspeed_mps': .* cannot fly level"):
             v.reset(InitialState(airspeed_mps=speed), Wind())
+
+
+def test_one_point_geodetic_conversion_equals_the_array_one() -> None:
+    """The JSBSim state converts one point of Python floats without arrays (``geodetic_to_ned``
+    takes a shortcut for it): bit for bit the array conversion, across the antimeridian too."""
+    from infotrack.geodesy import geodetic_to_ned
+
+    rng = np.random.default_rng(3)
+    for home in (HOME, Home(-33.9, 179.99, 0.0), Home(0.0, -179.995, 5.0)):
+        lat = home.lat_deg + rng.uniform(-0.05, 0.05, 300)
+        lon = (home.lon_deg + rng.uniform(-0.05, 0.05, 300) + 180.0) % 360.0 - 180.0
+        alt = rng.uniform(-20.0, 400.0, 300)
+        arrays = geodetic_to_ned(lat, lon, alt, home)
+        assert np.max(np.abs(arrays[:, :2])) < 6000.0  # the wrap kept the points near home
+        for k in range(300):
+            one = geodetic_to_ned(float(lat[k]), float(lon[k]), float(alt[k]), home)
+            assert one.shape == (3,) and one.dtype == np.float64
+            np.testing.assert_array_equal(one, arrays[k])
