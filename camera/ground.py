@@ -48,7 +48,7 @@ class GroundScene:
         *,
         texel_m: float = 0.25,
         tile_px: int = 256,
-        tile_cache_mb: float = 256.0,
+        tile_cache_mb: float = 64.0,
         distractors: bool = True,
         distractor_density_per_ha: float = 6.0,
         reference: bool = False,

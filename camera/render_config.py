@@ -22,7 +22,7 @@ RENDER_FIELDS: tuple[Field, ...] = (
     Field("seed", int, 0, lo=0, doc="texture and distractor seed"),
     Field("texel_m", float, 0.25, lo=0.02, hi=5.0, doc="ground texture resolution"),
     Field("tile_px", int, 256, lo=32, hi=2048, doc="texture tile size in texels"),
-    Field("tile_cache_mb", float, 256.0, lo=8.0, hi=4096.0, doc="texture tile cache bound"),
+    Field("tile_cache_mb", float, 64.0, lo=8.0, hi=4096.0, doc="texture tile cache bound"),
     Field("distractors", bool, True, doc="draw distractor patches"),
     Field("distractor_density_per_ha", float, 6.0, lo=0.0, hi=200.0, doc="distractors/hectare"),
     Field(
