@@ -11,7 +11,7 @@ from infotrack.config import subcommand_cli  # noqa: E402
 
 SUBCOMMAND_MODULES: tuple[str, ...] = (
     "companion.experiments.cli",
-    "companion.live.run",
+    "companion.live.run_cli",
     "companion.replay.run",
     "companion.experiments.campaign.cli",
 )  # subcommand modules are added here as they land

@@ -147,7 +147,7 @@ def test_the_companion_does_not_import_the_planning_stack():
     import sys
 
     code = (
-        "import sys, companion.live.run; "
+        "import sys, companion.live.run_cli; "
         "print(sorted(m for m in sys.modules if m == 'numba' or m == 'companion.planning.rhc'))"
     )
     out = subprocess.run(

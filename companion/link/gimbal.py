@@ -16,14 +16,11 @@ from typing import Any
 
 import numpy as np
 
+from camera.gimbal import wrap_pi
+
 YAW_LOCK = 16  # GIMBAL_MANAGER_FLAGS_YAW_LOCK = GIMBAL_DEVICE_FLAGS_YAW_LOCK
 YAW_IN_VEHICLE_FRAME = 32
 YAW_IN_EARTH_FRAME = 64
-
-
-def wrap_pi(a: float) -> float:
-    """An angle in [-pi, pi)."""
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def quaternion_to_euler(q: Any) -> tuple[float, float, float]:

@@ -348,11 +348,14 @@ class AutopilotLink:
         self.status.counters["setpoints_sent"] += 1
         return True
 
-    def request_gimbal_information(self) -> None:
-        """Ask the gimbal manager for its limits and device (GIMBAL_MANAGER_INFORMATION)."""
+    def request_gimbal(self, attitude_hz: float) -> None:
+        """Ask the gimbal manager for its limits and device (GIMBAL_MANAGER_INFORMATION) and for
+        GIMBAL_DEVICE_ATTITUDE_STATUS at ``attitude_hz``."""
         self.command_long(
             mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_GIMBAL_MANAGER_INFORMATION
         )
+        status = mavlink.MAVLINK_MSG_ID_GIMBAL_DEVICE_ATTITUDE_STATUS
+        self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, status, 1e6 / attitude_hz)
 
     def point_gimbal(self, pitch_rad: float, yaw_vehicle_rad: float) -> bool:
         """GIMBAL_MANAGER_SET_PITCHYAW (``gimbal.send_pitchyaw``); False, counted, if refused."""

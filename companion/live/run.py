@@ -12,7 +12,6 @@ from __future__ import annotations
 import argparse
 import logging
 import math
-import signal
 import threading
 import time
 from array import array
@@ -22,7 +21,8 @@ import numpy as np
 
 from companion.link.engagement import Engagement, SpeedCommandGate
 from companion.link.mavlink_link import AutopilotLink
-from companion.live.checkpoint import LiveCheckpoints, add_checkpoint_arguments
+from companion.live.checkpoint import LiveCheckpoints
+from companion.live.gimbal_pointing import LookAtPointing
 from companion.live.history import PlanLog, TrackLog
 from companion.live.planner_worker import PlannerWorker, PlanRequest, PlanResult
 from companion.pipeline.builders import (
@@ -32,14 +32,13 @@ from companion.pipeline.builders import (
     build_speed_policy,
     estimator_name,
 )
-from companion.pipeline.config import CompanionConfig, load_companion_config
+from companion.pipeline.config import CompanionConfig
+from companion.pipeline.gimbal_pose import camera_pose
 from companion.pipeline.tracker_loop import FrameResult, FrameTracker, draw_overlay, frame_record
 from companion.planning.platform import PlatformState, bank_angle
 from companion.planning.speed import footprint_lead_m
 from companion.video.sources import FrameSource, VideoFrame, open_source
-from companion.web.options import add_web_arguments, open_web_view
-from infotrack.bundled import SCENARIOS_DIR, resolve_bundled
-from infotrack.config import UserError
+from companion.web.options import open_web_view
 from infotrack.geodesy import Home, ned_to_geodetic
 from infotrack.mavlink.signing import load_signing_key
 from infotrack.runlog import (
@@ -119,6 +118,7 @@ class LiveRun:
         self.video = None
         self.home: Home | None = None
         self.view = None  # the live web view (--web)
+        self.pointing: LookAtPointing | None = None  # with [camera.gimbal]
 
     # -- set-up -------------------------------------------------------------------------
     def start(self) -> None:
@@ -126,6 +126,17 @@ class LiveRun:
         self.link.open(wait_s=lk["heartbeat_wait_s"])
         self.home = self.link.wait_home(timeout_s=10.0)
         self.engagement = Engagement(self.link.profile, engage=self.args.engage)
+        if self.cfg.camera.gimbal is not None:  # the frames need the gimbal's attitude reports
+            self.pointing = LookAtPointing(
+                self.link,
+                self.cfg.camera,
+                lk["gimbal_rate_dps"],
+                lk["gimbal_hz"],
+                self.cfg.detection_range_m,
+            )
+            self.pointing.start()
+            if lk["gimbal_policy"] != "look-at":
+                self.pointing.period_s = math.inf  # reports only: the gimbal is left alone
         self.source = open_source(
             self.args.video, self.link.timesync.to_boot, lk["video_latency_s"]
         ).start()
@@ -156,13 +167,17 @@ class LiveRun:
         if sample is None:
             self.counters["frames_no_pose"] += 1
             return
-        res = self.tracker.process(frame.time_s, frame.image, sample.pose)
-        if res is None:
+        pose = camera_pose(self.link.poses, self.cfg.camera, sample.pose, frame.time_s)
+        if pose is None:
+            self.counters["frames_no_gimbal"] += 1
             return
-        latency = (time.monotonic() - received_s) * 1e3
+        step = self.tracker.update_frame(frame.time_s, frame.image, pose)
+        if step is None:
+            return
+        latency = (time.monotonic() - received_s) * 1e3  # to the estimate; its entropy follows
         self.frame_to_update_ms.append(latency)
-        rec = self._frame_record(frame, sample, res, latency)
-        self.steps.write(rec)
+        res = self.tracker.finish(step)
+        self.steps.write(self._frame_record(frame, sample, res, latency))
         self.track.append(
             {
                 "t": res.time_s,
@@ -173,12 +188,12 @@ class LiveRun:
             }
         )
         if self.video is not None:
-            self._draw(frame, sample.pose, res)
+            self._draw(frame, pose, res)
         if self.view is not None:
             self.view.feed.frame(
                 res.time_s,
                 frame.image,
-                sample.pose,
+                pose,
                 res,
                 self.tracker.pf.particles,
                 self.engagement.state if self.engagement else None,
@@ -399,6 +414,9 @@ class LiveRun:
                 if latest >= next_pub:
                     self._publish(latest)
                     next_pub = max(next_pub + pub_period, latest)
+                if self.pointing is not None:
+                    engaged = self.engagement.state == "engaged" and self.link.alive()
+                    self.pointing.step(latest, engaged, lambda: self.tracker.pf.particles)
                 if self.args.duration and latest - t_start >= self.args.duration:
                     break
         return t_start
@@ -522,77 +540,3 @@ class LiveRun:
             log.warning("matplotlib not installed: no plots (pip install infotrack[plot])")
         except OSError as exc:  # a full disk: the summary was written (its room was kept)
             log.warning("%s: plots not written (%s)", self.out, exc.strerror or exc)
-
-
-def run_command(args: argparse.Namespace) -> int:
-    cfg = load_companion_config(args.config)
-    run = LiveRun(args, cfg)
-
-    def on_signal(signum, _frame) -> None:
-        if signum == signal.SIGUSR1 and run.engagement is not None:
-            run.engagement.request_engage()
-            log.info("SIGUSR1: engage requested")
-        else:
-            run.stop.set()
-
-    previous = {
-        s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM, signal.SIGUSR1)
-    }
-    try:
-        run.start()
-        summary = run.run()
-    finally:
-        run.close()
-        for s, h in previous.items():
-            signal.signal(s, h)
-    run.plots()
-    print(
-        f"companion run: {summary['frames_processed']} frames, {summary['detections']} detections, "
-        f"{summary['setpoints_sent']} setpoints -> {run.out}"
-    )
-    return 0
-
-
-def add_parser(sub) -> None:
-    p = sub.add_parser(
-        "run",
-        help="track live: MAVLink autopilot + video source",
-        description="Live tracking against the bundled sim or a real ArduPlane/PX4 autopilot.",
-    )
-    p.add_argument(
-        "--connect", required=True, help="pymavlink connection string, e.g. udpin:127.0.0.1:14550"
-    )
-    p.add_argument(
-        "--video",
-        required=True,
-        help="rtp://HOST:PORT or FILE.sdp (H.264 over RTP), sim://HOST:PORT (the simulator's "
-        "private stream), udp:// or rtsp:// URL, device index, /dev/videoN, a GStreamer "
-        "pipeline (with '!'; needs an OpenCV built with GStreamer) or a video file",
-    )
-    p.add_argument(
-        "--config",
-        help="scenario TOML or bundled name (camera, roads, [prior], [tracker], [planner], "
-        "[companion])",
-    )
-    p.add_argument("--autopilot", choices=("auto", "ardupilot", "px4"), default="auto")
-    p.add_argument("--engage", action="store_true", help="command the aircraft (default: advisory)")
-    p.add_argument("--out", default=None, help="run directory (default out/run-<time>)")
-    p.add_argument("--signing-key", help="MAVLink 2 signing key file (32 bytes or a passphrase)")
-    p.add_argument(
-        "--duration", type=float, default=0.0, help="stop after S seconds of autopilot time"
-    )
-    p.add_argument("--seed", type=int, default=0, help="seed of the filter and planner")
-    p.add_argument("--no-overlay", action="store_true", help="do not write overlay.mp4")
-    add_web_arguments(p, live=True)
-    add_checkpoint_arguments(p)
-
-    def func(args: argparse.Namespace) -> int:
-        if args.out is None:
-            args.out = f"out/run-{time.strftime('%Y%m%d-%H%M%S')}"
-        if args.duration < 0:
-            raise UserError(f"--duration {args.duration}: must be >= 0")
-        if args.config is not None and not resolve_bundled(args.config, SCENARIOS_DIR).is_file():
-            raise UserError(f"--config {args.config}: file not found (nor a bundled scenario)")
-        return run_command(args)
-
-    p.set_defaults(func=func)

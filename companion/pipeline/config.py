@@ -197,6 +197,15 @@ COMPANION_FIELDS = (
         doc="how long a frame waits for its pose (live: at least 2 periods of the rate obtained)",
     ),
     Field("heartbeat_wait_s", float, 15.0, lo=1.0, hi=600.0, doc="wait for the autopilot"),
+    Field(
+        "gimbal_policy",
+        str,
+        "look-at",
+        choices=("look-at", "none"),
+        doc="with [camera.gimbal], engaged: point it at the estimate's mean (look-at) or leave it",
+    ),
+    Field("gimbal_rate_dps", float, 30.0, lo=1.0, hi=500.0, doc="look-at slew limit"),
+    Field("gimbal_hz", float, 5.0, lo=0.5, hi=50.0, doc="gimbal pointing command rate"),
 )
 HOME_FIELDS = (
     Field("lat_deg", float, lo=-90.0, hi=90.0),

@@ -3,6 +3,9 @@
 Every processed frame: classifier -> predict the filter to the frame's own time -> update with the
 chosen detection or with the no-detection observation, using the camera pose at that time. Frames
 that are not processed never reach this loop, so they remove no probability from the footprint.
+``process`` is ``update_frame`` (the filter step: the estimate is ready) then ``finish`` (the
+step's entropy, eq. 13, for the log, the plots and the ENTROPY publication); `companion run` takes
+its frame-to-update latency between the two.
 
 Several blobs in one frame are normal: the one with the largest predictive likelihood under the
 current particle set (eq. 11, clutter included) is used. A detection that no particle can explain
@@ -41,6 +44,20 @@ class FrameResult:
     entropy: float
     update_ms: float
     ground_ne: np.ndarray | None  # back-projected ground point of the used detection
+    entropy_ms: float = math.nan  # the entropy's own time (after the update, not in update_ms)
+
+
+@dataclass(frozen=True)
+class FrameUpdate:
+    """A frame whose filter step is done (mean and covariance ready), its entropy not yet."""
+
+    time_s: float
+    detections: list[Detection]
+    used: int | None
+    mean_ne: np.ndarray
+    cov_ne: np.ndarray
+    update_ms: float
+    ground_ne: np.ndarray | None
 
 
 class FrameTracker:
@@ -115,6 +132,12 @@ class FrameTracker:
     def process(self, time_s: float, image: np.ndarray, pose: Pose) -> FrameResult | None:
         """One frame at its own time with the pose at that time; None if out of order or not
         of the camera's size (its pixels would be read with another camera's geometry)."""
+        step = self.update_frame(time_s, image, pose)
+        return None if step is None else self.finish(step)
+
+    def update_frame(self, time_s: float, image: np.ndarray, pose: Pose) -> FrameUpdate | None:
+        """``process`` up to the end of the filter update (None as there); ``finish`` must
+        follow before the next frame (the entropy is of the filter's last step)."""
         t0 = time.perf_counter()
         if self.time_s is not None and time_s <= self.time_s:
             self.counters["out_of_order"] += 1
@@ -147,8 +170,24 @@ class FrameTracker:
         self.counters["frames"] += 1
         mean, cov = self.pf.estimate()
         update_ms = (time.perf_counter() - t0) * 1e3
-        entropy = self.pf.entropy(self.estimator)  # NaN right after a reseed
-        return FrameResult(time_s, dets, used, mean, cov, entropy, update_ms, ground)
+        return FrameUpdate(time_s, dets, used, mean, cov, update_ms, ground)
+
+    def finish(self, step: FrameUpdate) -> FrameResult:
+        """The frame's result with the entropy of the filter's last step (NaN after a reseed)."""
+        t0 = time.perf_counter()
+        entropy = self.pf.entropy(self.estimator)
+        entropy_ms = (time.perf_counter() - t0) * 1e3
+        return FrameResult(
+            step.time_s,
+            step.detections,
+            step.used,
+            step.mean_ne,
+            step.cov_ne,
+            entropy,
+            step.update_ms,
+            step.ground_ne,
+            entropy_ms,
+        )
 
     def snapshot(self, max_particles: int, rng: np.random.Generator) -> ParticleSet:
         """A copy of the particle set for the planner, resampled down to ``max_particles``."""
@@ -188,6 +227,7 @@ def frame_record(res: FrameResult, seq: int, pose: Pose, **extra) -> dict:
         "entropy": res.entropy,
         **extra,
         "update_ms": res.update_ms,
+        "entropy_ms": res.entropy_ms,
     }
 
 

@@ -131,11 +131,11 @@ class PosedCameraSensor:
         """Footprint membership and noise-free bearings (N, obs_dim) of ground positions (N, 2)."""
         p = np.asarray(positions, float).reshape(-1, 2)
         cam = self.sensor.camera
-        inside = cam.in_footprint(self.pose, p)
         if self.sensor.measurement == "azimuth":
+            inside = cam.in_footprint(self.pose, p)
             bearing = ground_azimuth(self.pose.position_ned, p)[:, None]
-        else:
-            bearing, _ = cam.predicted_bearing(self.pose, p)
+        else:  # one camera transform for both (the values of in_footprint, predicted_bearing)
+            bearing, inside = cam.bearing_in_footprint(self.pose, p)
         return Prediction(inside, bearing, self.miss_probability(p))
 
     def miss_probability(self, positions: np.ndarray) -> np.ndarray | float:
@@ -158,11 +158,11 @@ class PosedCameraSensor:
         empty = np.isnan(zs[:, 0])
         pfa = s.false_alarm_prob
         out = np.empty((len(zs), len(pred.inside)))
+        if np.any(empty):
+            out[empty] = self._log_likelihood_empty(pred.inside, pred.p_miss)[None, :]
         with np.errstate(divide="ignore"):
             log_pm = np.log(pred.p_miss)  # scalar, or (N,) with a detection range
             log_hit = np.log1p(-np.asarray(pred.p_miss, float))
-            log_empty_in = log_pm + math.log1p(-pfa)
-            out[empty] = np.where(pred.inside, log_empty_in, math.log1p(-pfa))[None, :]
             if np.any(~empty):
                 d = zs[~empty, None, :] - pred.bearing[None, :, :]
                 if s.measurement == "azimuth":
@@ -181,9 +181,18 @@ class PosedCameraSensor:
 
     def log_likelihood(self, z: np.ndarray | None, positions: np.ndarray) -> np.ndarray:
         """log p(z | x) (N,) of one observation (``None`` = looked, saw nothing)."""
-        dim = self.sensor.obs_dim
-        zs = np.full((1, dim), np.nan) if z is None else np.asarray(z, float).reshape(1, dim)
-        return self.log_likelihood_many(self.predict(positions), zs)[0]
+        if z is None:  # looked, saw nothing: the footprint alone (no bearings), same values
+            p = np.asarray(positions, float).reshape(-1, 2)
+            inside = self.sensor.camera.in_footprint(self.pose, p)
+            return self._log_likelihood_empty(inside, self.miss_probability(p))
+        z = np.asarray(z, float).reshape(1, self.sensor.obs_dim)
+        return self.log_likelihood_many(self.predict(positions), z)[0]
+
+    def _log_likelihood_empty(self, inside: np.ndarray, p_miss: np.ndarray | float) -> np.ndarray:
+        """log p(no detection | x) (N,): P_miss (1 - P_fa) inside the footprint, 1 - P_fa out."""
+        log_no_fa = math.log1p(-self.sensor.false_alarm_prob)
+        with np.errstate(divide="ignore"):
+            return np.where(inside, np.log(p_miss) + log_no_fa, log_no_fa)
 
     def sample_many(
         self, pred: Prediction, weights: np.ndarray, uniforms: np.ndarray, normals: np.ndarray

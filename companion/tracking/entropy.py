@@ -275,21 +275,31 @@ def _log_q_reference(
         return (np.log(q) + shift).reshape(k, len(offs))
 
 
-def _log_q_paired(
+def _paired_self_terms(
+    clw: np.ndarray, offs: np.ndarray, var: float, nsigma: float
+) -> tuple[float, np.ndarray, float, np.ndarray]:
+    """What both paired kernels start from: the weight shift, the shifted weights, the squared
+    truncation radius and each component's kernel at its own nodes (k, S)."""
+    shift = float(np.max(clw))
+    w = np.exp(clw - shift)
+    r2 = nsigma * nsigma * var
+    o2 = np.sum(offs * offs, axis=1)
+    q = w[:, None] * np.where(o2 <= r2, np.exp((-0.5 / var) * o2), 0.0)[None, :]
+    return shift, w, r2, q
+
+
+def _log_q_paired_flat(
     means: np.ndarray, clw: np.ndarray, offs: np.ndarray, var: float, nsigma: float, pairs
 ) -> np.ndarray:
     """``_log_q_reference`` with half the work: the nodes are symmetric (node ``S-1-s`` is minus
     node ``s``), so the kernel from ``i`` to ``j``'s node ``s`` is the one from ``j`` to ``i``'s
     node ``S-1-s``; each pair's kernel is computed once and weighted by either end. Weights are
     at least ``exp(-40)`` of the largest and kernels at least ``exp(-nsigma^2 / 2)``: no
-    subnormal products."""
+    subnormal products. Pair-major, one ``bincount`` over every (destination, node): the
+    readable form of ``_log_q_paired``, which gives the same bits."""
     k, d = means.shape
     n_s = len(offs)
-    shift = float(np.max(clw))
-    w = np.exp(clw - shift)
-    r2 = nsigma * nsigma * var
-    o2 = np.sum(offs * offs, axis=1)
-    q = w[:, None] * np.where(o2 <= r2, np.exp((-0.5 / var) * o2), 0.0)[None, :]
+    shift, w, r2, q = _paired_self_terms(clw, offs, var, nsigma)
     if len(pairs):
         i, j = pairs[:, 0], pairs[:, 1]
         delta = means[j] - means[i]
@@ -305,6 +315,37 @@ def _log_q_paired(
             [(w[i][:, None] * ker).ravel(), (w[j][:, None] * ker[:, ::-1]).ravel()]
         )
         q += np.bincount(flat, weights=weights, minlength=k * n_s).reshape(k, n_s)
+    with np.errstate(divide="ignore"):
+        return np.log(q) + shift
+
+
+def _log_q_paired(
+    means: np.ndarray, clw: np.ndarray, offs: np.ndarray, var: float, nsigma: float, pairs
+) -> np.ndarray:
+    """``_log_q_paired_flat`` node-major, bit for bit: the (node, pair) kernels are built in
+    place, one row per node, and summed into each node's column by a ``bincount`` over the
+    destinations, which adds every bin's terms in the flat form's order (the pairs' ``j`` ends,
+    then their ``i`` ends) without the flat form's (pair, node) index arrays (search-phase
+    clouds: 1300 components, 12 000 pairs, 9 nodes: 0.6 of the flat form's time or less)."""
+    k, d = means.shape
+    n_s = len(offs)
+    shift, w, r2, q = _paired_self_terms(clw, offs, var, nsigma)
+    if len(pairs):
+        i, j = pairs[:, 0], pairs[:, 1]
+        axes_k = means.T  # (d, k)
+        d2 = None
+        for axis in range(d):  # (S, P): 0 + the first square, as the flat form's zeros + it
+            term = np.add(offs[:, axis, None], (axes_k[axis, j] - axes_k[axis, i])[None, :])
+            np.square(term, out=term)
+            d2 = term if d2 is None else np.add(d2, term, out=d2)
+        ker = np.multiply(d2, -0.5 / var)
+        np.exp(ker, out=ker)
+        np.copyto(ker, 0.0, where=~(d2 <= r2))  # the n-sigma truncation (a NaN: none)
+        dst = np.concatenate([j, i])
+        w_i, w_j = w[i], w[j]
+        for s in range(n_s):
+            weights = np.concatenate([w_i * ker[s], w_j * ker[n_s - 1 - s]])
+            q[:, s] += np.bincount(dst, weights=weights, minlength=k)
     with np.errstate(divide="ignore"):
         return np.log(q) + shift
 
@@ -331,8 +372,8 @@ def component_cubature(
     Monte-Carlo-free counterpart of ``boers`` (the predicted particles are random draws from the
     same components) and cheap when components are spread out. None when the motion model has no
     ``components`` or the pair count would exceed ``max_terms``. ``kernel``: "paired" (each
-    pair's kernel once, ``_log_q_paired``) or "reference" (``_log_q_reference``); they agree to
-    rounding.
+    pair's kernel once, ``_log_q_paired``; "paired-flat", ``_log_q_paired_flat``, gives the same
+    bits) or "reference" (``_log_q_reference``); they agree to rounding.
     """
     components = getattr(motion, "components", None)
     if components is None:
@@ -351,7 +392,11 @@ def component_cubature(
     pairs = cKDTree(means).query_pairs(reach, output_type="ndarray")
     if (k + 2 * len(pairs)) * len(offs) > max_terms:
         return None
-    log_q_fn = {"paired": _log_q_paired, "reference": _log_q_reference}[kernel]
+    log_q_fn = {
+        "paired": _log_q_paired,
+        "paired-flat": _log_q_paired_flat,
+        "reference": _log_q_reference,
+    }[kernel]
     log_q = log_q_fn(means, clw, offs, var, nsigma, pairs).ravel()
     log_q = log_q - 0.5 * d * math.log(2.0 * math.pi * var)
     nodes = (means[:, None, :] + offs[None, :, :]).reshape(-1, d)

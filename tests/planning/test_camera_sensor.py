@@ -88,6 +88,34 @@ def test_batched_likelihood_matches_single():
         assert np.array_equal(many[b], single)
 
 
+@pytest.mark.parametrize("measurement", ["bearing2", "azimuth"])
+@pytest.mark.parametrize(
+    "kw", [{}, {"false_alarm_prob": 0.05}, {"detection_range_m": (100.0, 250.0), "p_miss": 0.0}]
+)
+@pytest.mark.parametrize(
+    "pose",
+    [
+        Pose(np.array([3.0, 4.0, -150.0]), 0.3, -0.2, 0.7),
+        Pose(np.array([0.0, 0.0, -80.0]), 0.9, 0.4, -2.0),  # steep bank: some points behind
+        Pose(np.array([0.0, 0.0, 1.0]), 0.0, 0.0, 0.0),  # below the ground: sees nothing
+    ],
+)
+def test_fast_prediction_and_empty_likelihood_equal_their_references(measurement, kw, pose):
+    """``predict`` (one camera transform) against ``in_footprint`` + ``predicted_bearing``, and
+    the empty observation (footprint only, no bearings) against the batched likelihood's empty
+    row: the same bits, inside, outside and behind the camera."""
+    posed = CameraSensor(CAM, measurement=measurement, **kw).at(pose)
+    pts = np.random.default_rng(5).uniform(-400, 400, (500, 2))
+    pred = posed.predict(pts)
+    assert np.array_equal(pred.inside, CAM.in_footprint(pose, pts))
+    if measurement == "bearing2":
+        assert np.array_equal(pred.bearing, CAM.predicted_bearing(pose, pts)[0])
+    empty_row = np.full((1, posed.sensor.obs_dim), np.nan)
+    reference = posed.log_likelihood_many(pred, empty_row)[0]
+    assert np.array_equal(posed.log_likelihood(None, pts), reference)
+    assert pose.altitude_m <= 0.0 or 0 < pred.inside.sum() < len(pts)
+
+
 @pytest.mark.parametrize("u", [0.2, -0.2])
 def test_footprint_lies_on_outside_of_turn(u):
     model = CoordinatedTurn(0.2)

@@ -259,6 +259,10 @@ def test_paired_cubature_kernel_agrees_with_the_reference(seed: int) -> None:
         a = E._log_q_paired(means, clw, offs, sigma * sigma, 4.0, pairs)
         b = E._log_q_reference(means, clw, offs, sigma * sigma, 4.0, pairs)
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+        # the node-major form adds every bin's terms in the flat form's order: the same bits
+        assert np.array_equal(a, E._log_q_paired_flat(means, clw, offs, sigma * sigma, 4.0, pairs))
+        flat = E.component_cubature(prev, motion, 1.0, fn, max_terms=10**8, kernel="paired-flat")
+        assert fast == flat
 
 
 def test_quadrature_with_the_road_model_matches_brute_force() -> None:
