@@ -20,7 +20,6 @@ import numpy as np
 
 from camera.geometry import CameraModel
 from companion.link.gimbal import GimbalLimits, RateLimitedPointing, look_at
-from companion.pipeline.gimbal_pose import camera_pose  # noqa: F401  (moved there; kept importable)
 
 log = logging.getLogger(__name__)
 ATTITUDE_STATUS_HZ = 20.0  # asked of the autopilot: frames interpolate between reports
