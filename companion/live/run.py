@@ -177,7 +177,7 @@ class LiveRun:
         latency = (time.monotonic() - received_s) * 1e3  # to the estimate; its entropy follows
         self.frame_to_update_ms.append(latency)
         res = self.tracker.finish(step)
-        self.steps.write(self._frame_record(frame, sample, res, latency))
+        self.steps.write(self._frame_record(frame, pose, res, latency))
         self.track.append(
             {
                 "t": res.time_s,
@@ -199,11 +199,11 @@ class LiveRun:
                 self.engagement.state if self.engagement else None,
             )
 
-    def _frame_record(self, frame: VideoFrame, sample, res: FrameResult, latency: float) -> dict:
+    def _frame_record(self, frame: VideoFrame, pose, res: FrameResult, latency: float) -> dict:
         return frame_record(
             res,
             frame.seq,
-            sample.pose,
+            pose,
             roll_cmd=self.roll_cmd,
             engagement=self.engagement.state if self.engagement else None,
             frame_to_update_ms=latency,

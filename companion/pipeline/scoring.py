@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from camera.geometry import CameraModel, Pose
+from camera.gimbal import GimbalAttitude
 
 
 def read_jsonl(path: str | Path) -> list[dict]:
@@ -69,8 +70,10 @@ def score_run(steps: list[dict], truth: list[dict], camera: CameraModel) -> dict
     for r in truth:
         if r["time_s"] < t_acq:
             continue
-        a = r["aircraft"]
+        a, g = r["aircraft"], r.get("gimbal")
         pose = Pose(np.asarray(a["position_ned"], float), a["roll"], a["pitch"], a["yaw"])
+        if camera.gimbal is not None and g is not None:  # the simulator's gimbal at that time
+            pose = pose.with_gimbal(GimbalAttitude(g["pitch"], g["yaw"]))
         inside.append(
             bool(camera.in_footprint(pose, np.asarray(r["target"]["position_ne"])[None])[0])
         )

@@ -202,7 +202,11 @@ class FrameTracker:
 
 
 def frame_record(res: FrameResult, seq: int, pose: Pose, **extra) -> dict:
-    """The steps.jsonl record of one processed frame (``extra``: the caller's own fields)."""
+    """The steps.jsonl record of one processed frame (``extra``: the caller's own fields); the
+    aircraft's pose, and the gimbal attitude the frame was placed on when it had one."""
+    gimbal = pose.gimbal
+    if gimbal is not None:
+        extra = {"gimbal": {"pitch": gimbal.pitch, "yaw": gimbal.yaw, "roll": gimbal.roll}, **extra}
     return {
         "kind": "frame",
         "time_s": res.time_s,

@@ -11,25 +11,34 @@ An autopilot reboot (both streams' clocks restarting, ``companion/replay/reboots
 jump: each boot is cleaned on its own and shifted onto one continuous replay clock.
 A log that stops being readable before its end is read up to there, with a warning saying where.
 
-Frames are aligned by a frame-timestamp file (``frames.csv``: ``seq,time_us`` as
-`flightsim run --record` writes it, one row per video frame in video order) or by a start time
-plus the frame rate; an offset is added in both cases (frame clock + offset = telemetry clock).
+With a gimballed camera the log's gimbal attitudes (GIMBAL_DEVICE_ATTITUDE_STATUS, DataFlash MNT)
+are read too, and placed by ``companion/replay/gimbal_log.py``.
+
+Frames are aligned by a frame-timestamp file (``frames.csv``: ``seq,time_us`` as `flightsim run
+--record` writes it, one row per video frame in video order, with a gimbal also its angles) or
+by a start time plus the frame rate; an offset is added in both cases (frame clock + offset =
+telemetry clock). The video is read by ``companion/replay/video_file.py``.
 """
 
 from __future__ import annotations
 
 import logging
 import math
-import queue
-import threading
+import os
 from collections import Counter
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from companion.link.pose_history import PoseHistory
+from companion.replay.gimbal_log import (
+    DATAFLASH_GIMBAL,
+    TLOG_GIMBAL,
+    GimbalLog,
+    add_gimbal_log,
+    angle_field,
+)
 from companion.replay.reboots import (
     BootMap,
     boot_offsets,
@@ -43,7 +52,8 @@ from infotrack.geodesy import Home, geodetic_to_ned
 log = logging.getLogger(__name__)
 
 TLOG_TYPES = ["HEARTBEAT", "ATTITUDE", "GLOBAL_POSITION_INT", "HOME_POSITION", "GPS_GLOBAL_ORIGIN"]
-DATAFLASH_TYPES = ["ATT", "AHR2", "POS", "ORGN"]
+DATAFLASH_TYPES = ["ATT", "AHR2", "POS", "ORGN", DATAFLASH_GIMBAL]
+GIMBAL_COLUMNS = ("gimbal_pitch_rad", "gimbal_yaw_rad")  # frames.csv of a gimbal recording
 MAX_JUMPS_LISTED = 20
 UNREAD_TAIL_BYTES = 4096  # a log read to within this of its end counts as read to the end
 
@@ -157,6 +167,7 @@ class TelemetryLog:
     counters: Counter
     warnings: list[str]
     end_time_s: float | None = None
+    gimbal: GimbalLog = field(default_factory=GimbalLog)  # the gimbal's attitude, if logged
 
     def resolve_home(self, config_home: Home | None) -> tuple[Home, str]:
         """The config's [home], else the log's home, else the first position (ground below)."""
@@ -201,7 +212,7 @@ class TelemetryLog:
         if keep_a.any() and keep_p.any():
             ta, tp = att_t[keep_a], pos_t[keep_p]
             boots.span_s = (max(ta.min(), tp.min()), min(ta.max(), tp.max()))
-        hist = PoseHistory(capacity=max(len(att_t), len(pos_t), 2), max_gap_s=max_gap_s)
+        hist = PoseHistory(max(len(att_t), len(pos_t), len(self.gimbal), 2), max_gap_s)
         att = np.asarray(self.attitude.rows, float).reshape(-1, 6)[keep_a]
         for ti, row in zip(att_t[keep_a], att, strict=True):
             hist.add_attitude(ti, row[0], row[1], row[2], (row[3], row[4], row[5]))
@@ -221,6 +232,7 @@ class TelemetryLog:
         counts |= {f"position_{k}": v for k, v in count_p.items()}
         counts["attitude_samples"] = int(keep_a.sum())
         counts["position_samples"] = int(keep_p.sum())
+        counts |= add_gimbal_log(hist, self.gimbal, boots)  # after the aircraft's attitude
         counts["rejected_samples"] = hist.rejected
         counts["reboots"] = boots.count
         return hist, sorted(jumps_a + jumps_p, key=lambda j: j.before_s), counts, boots
@@ -233,9 +245,12 @@ class TelemetryLog:
 
 
 def _open_log(path: Path, kind: str) -> tuple[object, str | None]:
-    """pymavlink's reader for the file; a tlog its index cannot take is read as a stream."""
+    """pymavlink's reader for the file; a tlog its index cannot take is read as a stream.
+    MAVLink 2's dialect: messages above id 255 (the gimbal's) are parsed, not bad data."""
+    os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
+    mavutil.set_dialect("ardupilotmega")
     try:
         return mavutil.mavlink_connection(str(path)), None
     except Exception as exc:  # pymavlink raises many kinds on a bad file
@@ -358,6 +373,12 @@ def _read_tlog(conn, out: TelemetryLog) -> None:
             if origin != src[0]:
                 out.counters["other_source"] += 1
                 return False
+        if kind == TLOG_GIMBAL:  # the autopilot's (its system; any component: the gimbal's)
+            if src and msg.get_srcSystem() != src[0][0]:
+                out.counters["other_source"] += 1
+                return False
+            out.gimbal.add_message(msg)
+            return True
         log_t = getattr(msg, "_timestamp", math.nan)  # the logger's clock
         if kind == "ATTITUDE":
             out.attitude.add(
@@ -392,7 +413,7 @@ def _read_tlog(conn, out: TelemetryLog) -> None:
             return False
         return True
 
-    _read_messages(conn, TLOG_TYPES, out, handle)
+    _read_messages(conn, [*TLOG_TYPES, TLOG_GIMBAL], out, handle)  # and the gimbal's
 
 
 def _read_dataflash(conn, out: TelemetryLog) -> None:
@@ -401,6 +422,9 @@ def _read_dataflash(conn, out: TelemetryLog) -> None:
 
     def handle(msg, kind: str) -> bool:
         t = msg.TimeUS * 1e-6
+        if kind == DATAFLASH_GIMBAL:
+            out.gimbal.add_mount(msg)
+            return True
         if kind in ("ATT", "AHR2"):
             r, p, y = (math.radians(v) for v in (msg.Roll, msg.Pitch, msg.Yaw))
             (out.attitude if kind == "ATT" else ahr2_att).add(t, r, p, y, 0.0, 0.0, 0.0)
@@ -436,6 +460,7 @@ class FrameTimes:
     fps: float | None
     offset_s: float
     warnings: tuple[str, ...] = ()
+    gimbal: np.ndarray | None = None  # (N, 2) pitch, yaw from the heading (rad; NaN: unknown)
 
     def __len__(self) -> int:
         return len(self.times_s) if self.times_s is not None else 1 << 62
@@ -449,9 +474,18 @@ class FrameTimes:
     def seq_of(self, i: int) -> int:
         return int(self.seqs[i]) if self.seqs is not None and i < len(self.seqs) else i
 
+    def gimbal_of(self, i: int) -> tuple[float, float, float] | None:
+        """The gimbal's roll, pitch and yaw at frame ``i``'s exposure from the frames file's
+        gimbal columns (None: no such columns, no row, or not known for that frame)."""
+        if self.gimbal is None or i >= len(self.gimbal) or not np.all(np.isfinite(self.gimbal[i])):
+            return None
+        return 0.0, float(self.gimbal[i, 0]), float(self.gimbal[i, 1])
+
 
 def read_frames_csv(path: str | Path, offset_s: float = 0.0) -> FrameTimes:
-    """``seq,time_us`` rows (a header line first); bad rows are skipped with a warning."""
+    """``seq,time_us`` rows (a header line first); bad rows are skipped with a warning. With
+    the columns ``gimbal_pitch_rad,gimbal_yaw_rad`` (a gimbal recording) their angles too; an
+    unreadable angle is unknown (NaN), its frame is not placed on a gimbal attitude."""
     p = Path(path)
     if not p.is_file():
         raise UserError(f"--frames {p}: file not found")
@@ -459,10 +493,12 @@ def read_frames_csv(path: str | Path, offset_s: float = 0.0) -> FrameTimes:
         lines = p.read_text(encoding="utf-8", errors="replace").splitlines()
     except OSError as exc:
         raise UserError(f"--frames {p}: cannot read: {exc.strerror}") from None
-    if not lines or [c.strip() for c in lines[0].split(",")][:2] != ["seq", "time_us"]:
+    header = [c.strip() for c in lines[0].split(",")] if lines else []
+    if header[:2] != ["seq", "time_us"]:
         head = lines[0][:40] if lines else ""
         raise UserError(f"--frames {p}: line 1: expected the header 'seq,time_us', got {head!r}")
-    seqs, times, bad = [], [], []
+    angle_cols = [header.index(c) for c in GIMBAL_COLUMNS if c in header]
+    seqs, times, bad, angles = [], [], [], []
     for n, line in enumerate(lines[1:], start=2):
         parts = line.split(",")
         try:
@@ -472,6 +508,8 @@ def read_frames_csv(path: str | Path, offset_s: float = 0.0) -> FrameTimes:
             continue
         seqs.append(seq)
         times.append(t_us * 1e-6)
+        if len(angle_cols) == len(GIMBAL_COLUMNS):
+            angles.append([angle_field(parts, c) for c in angle_cols])
     if not times:
         raise UserError(f"--frames {p}: no frame rows")
     warnings = []
@@ -492,6 +530,7 @@ def read_frames_csv(path: str | Path, offset_s: float = 0.0) -> FrameTimes:
         None,
         float(offset_s),
         tuple(warnings),
+        np.asarray(angles, float).reshape(-1, 2) if angles else None,
     )
 
 
@@ -504,63 +543,3 @@ def start_rate_times(start_s: float, fps: float, offset_s: float = 0.0) -> Frame
     return FrameTimes(
         f"start {start_s:g} s + {fps:g} fps", None, None, float(start_s), float(fps), offset_s
     )
-
-
-# ----------------------------------------------------------------------------------- video
-class VideoReader:
-    """Frames of a video file in order, via OpenCV; knows the frame count it announces."""
-
-    def __init__(self, path: str | Path) -> None:
-        import cv2
-
-        self.path = Path(path)
-        if not self.path.is_file():
-            raise UserError(f"--video {self.path}: file not found")
-        self.cap = cv2.VideoCapture(str(self.path))
-        if not self.cap.isOpened():
-            raise UserError(
-                f"--video {self.path}: OpenCV cannot open it as a video (not a video, damaged, "
-                "or an MP4 cut before its index was written)"
-            )
-        self.fps = float(self.cap.get(cv2.CAP_PROP_FPS) or 0.0)
-        count = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        self.announced = count if count > 0 else None
-        self.read_count = 0
-
-    def _decode(self, out: queue.Queue, stop: threading.Event) -> None:
-        """Decode ahead on a thread (OpenCV releases the GIL), None at the end."""
-        n = 0
-        while not stop.is_set():
-            try:
-                ok, image = self.cap.read()
-            except Exception as exc:
-                log.warning("%s: read failed at frame %d: %s", self.path, n, exc)
-                ok, image = False, None
-            item = image if ok and image is not None else None
-            while not stop.is_set():
-                try:
-                    out.put(item, timeout=0.1)
-                    break
-                except queue.Full:
-                    continue
-            if item is None:
-                return
-            n += 1
-
-    def frames(self, prefetch: int = 8) -> Iterator[tuple[int, np.ndarray]]:
-        """(index, BGR image) of every readable frame, in order, decoded ``prefetch`` ahead."""
-        q: queue.Queue = queue.Queue(maxsize=prefetch)
-        stop = threading.Event()
-        worker = threading.Thread(target=self._decode, args=(q, stop), name="video", daemon=True)
-        worker.start()
-        try:
-            while (image := q.get()) is not None:
-                i = self.read_count
-                self.read_count += 1
-                yield i, image
-        finally:
-            stop.set()
-            worker.join(timeout=10.0)
-
-    def close(self) -> None:
-        self.cap.release()

@@ -30,15 +30,17 @@ from companion.pipeline.builders import build_filter, build_motion, build_sensor
 from companion.pipeline.config import CompanionConfig, load_companion_config
 from companion.pipeline.tracker_loop import FrameResult, FrameTracker, draw_overlay, frame_record
 from companion.replay.figure import DensitySnapshot, plot_figure10, snapshot
+from companion.replay.gimbal_log import FrameGimbal
 from companion.replay.inputs import (
     MAX_JUMPS_LISTED,
     FrameTimes,
-    VideoReader,
     read_frames_csv,
     read_telemetry,
     start_rate_times,
 )
+from companion.replay.overlay_writer import BackgroundWriter
 from companion.replay.reboots import frame_epochs
+from companion.replay.video_file import VideoReader
 from companion.web.options import add_web_arguments, open_web_view
 from infotrack.bundled import SCENARIOS_DIR, resolve_bundled
 from infotrack.config import UserError
@@ -76,32 +78,6 @@ class Progress:
             self.stream.flush()
 
 
-class BackgroundWriter:
-    """Encodes overlay frames on its own thread (OpenCV releases the GIL while encoding), so the
-    tracker loop does not wait for the MP4 encoder; a bounded queue keeps memory flat."""
-
-    def __init__(self, writer, depth: int = 8) -> None:
-        import queue
-        import threading
-
-        self.writer = writer
-        self._q: queue.Queue = queue.Queue(maxsize=depth)
-        self._thread = threading.Thread(target=self._run, name="overlay", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while (image := self._q.get()) is not None:
-            self.writer.write(image)
-
-    def write(self, image: np.ndarray) -> None:
-        self._q.put(image)
-
-    def release(self) -> None:
-        self._q.put(None)
-        self._thread.join(timeout=60.0)
-        self.writer.release()
-
-
 class Replay:
     """One `companion replay`: inputs, the shared tracker, the outputs."""
 
@@ -124,6 +100,7 @@ class Replay:
         self.frames = self._frame_times()
         self.warnings += list(self.frames.warnings)
         self._map_reboots()
+        self.gimbal = self._gimbal()
         self.out = make_run_dir(args.out)
         self.seed = int(args.seed)
         pf_ss = np.random.SeedSequence(self.seed).spawn(3)[0]  # the stream `companion run` uses
@@ -186,6 +163,17 @@ class Replay:
                 "beyond the last telemetry boot with that one)"
             )
 
+    def _gimbal(self) -> FrameGimbal:
+        """The frames' gimbal attitudes (``[camera.gimbal]``): the log's, else the frames file's."""
+        g = FrameGimbal(self.cfg.camera, self.poses, self.frames, self.telemetry.gimbal)
+        if self.cfg.camera.gimbal is not None and g.source is None:
+            raise UserError(
+                f"--config {self.cfg.path}: [camera.gimbal], but neither --telemetry "
+                f"{self.telemetry.path} (GIMBAL_DEVICE_ATTITUDE_STATUS, MNT) nor the frames file "
+                "(gimbal_pitch_rad,gimbal_yaw_rad) holds the gimbal's attitude"
+            )
+        return g
+
     def _warn(self, msg: str) -> None:
         self.warnings.append(msg)
         log.warning("%s", msg)
@@ -205,7 +193,9 @@ class Replay:
             self.counters["frames_no_pose"] += 1
             self.counters[self._skip_reason(t)] += 1
             return
-        pose = sample.pose
+        pose = self.gimbal.pose(i, t, sample.pose)
+        if pose is None:
+            return  # counted by the gimbal (frames_no_gimbal)
         before = self.tracker.counters["detections"]
         res = self.tracker.process(t, image, pose)
         if res is None:
@@ -437,6 +427,8 @@ class Replay:
             "frames_after_log": self.counters["frames_after_log"],
             "frames_in_gap": self.counters["frames_in_gap"],
             "frames_out_of_order": self.counters["frames_out_of_order"],
+            "gimbal_source": self.gimbal.source,
+            "frames_no_gimbal": self.gimbal.no_gimbal,
             "detections": tc["detections"],
             "frames_with_blobs": tc["frames_with_blobs"],
             "reseeds": tc["reseeds"],
@@ -506,9 +498,14 @@ def replay_command(args: argparse.Namespace) -> int:
     if score is not None:
         r = score.get("rms_position_error_m_after_acquisition")
         rms = f", rms error after acquisition {r:.1f} m" if r is not None else ", not acquired"
+    no_gimbal = ""
+    if summary["gimbal_source"] is not None:
+        no_gimbal = f", {summary['frames_no_gimbal']} without a gimbal attitude"
+        no_gimbal += f" (from the {summary['gimbal_source']})"
     print(
         f"companion replay: {summary['frames_processed']} of {summary['frames_read']} frames "
-        f"processed ({summary['frames_no_pose']} without a pose), {summary['detections']} "
+        f"processed ({summary['frames_no_pose']} without a pose{no_gimbal}), "
+        f"{summary['detections']} "
         f"detections, {summary['speed_x_realtime']:.1f}x real time{rms}, "
         f"{len(summary['warnings'])} warning(s) -> {replay.out}"
     )
@@ -535,7 +532,10 @@ def add_parser(sub) -> None:
     )
     p.add_argument("--video", required=True, help="video file (anything OpenCV reads)")
     p.add_argument(
-        "--telemetry", required=True, help="MAVLink .tlog or DataFlash .bin (ATT, POS or AHR2)"
+        "--telemetry",
+        required=True,
+        help="MAVLink .tlog or DataFlash .bin (ATT, POS or AHR2; with [camera.gimbal] also "
+        "GIMBAL_DEVICE_ATTITUDE_STATUS or MNT)",
     )
     when = p.add_mutually_exclusive_group()
     when.add_argument(

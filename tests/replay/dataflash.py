@@ -15,7 +15,9 @@ RECORDS = {
     "POS": (61, "QLLff", "<Qiiff", "TimeUS,Lat,Lng,Alt,RelHomeAlt"),
     "AHR2": (62, "QfffLLf", "<Qfffiif", "TimeUS,Roll,Pitch,Yaw,Lat,Lng,Alt"),
     "ORGN": (63, "QBLLf", "<QBiif", "TimeUS,Type,Lat,Lng,Alt"),
-}
+    "MNT": (64, "QBffffffff", "<QBffffffff",
+            "TimeUS,I,DesRoll,Roll,DesPitch,Pitch,DesYawB,YawB,DesYawE,YawE"),
+}  # fmt: skip
 
 
 def _fmt(msg_id: int, length: int, name: str, fmt: str, cols: str) -> bytes:
@@ -39,21 +41,38 @@ class DataFlashWriter:
         self.fh.close()
 
 
-def tlog_to_dataflash(tlog: Path, out: Path, attitude: str = "ATT") -> None:
+def tlog_to_dataflash(tlog: Path, out: Path, attitude: str = "ATT", mount: bool = False) -> None:
     """Rewrite a tlog's ATTITUDE / GLOBAL_POSITION_INT / HOME_POSITION as DataFlash records
-    (degrees for angles, 1e-7 degrees for lat/lon, as ArduPilot logs them)."""
+    (degrees for angles, 1e-7 degrees for lat/lon, as ArduPilot logs them); with ``mount`` its
+    GIMBAL_DEVICE_ATTITUDE_STATUS (yaw in the vehicle frame) as MNT (4.x: YawB, YawE)."""
     from pymavlink import mavutil
 
+    from companion.link.gimbal import quaternion_to_euler
+
     kinds = ("AHR2", "ORGN") if attitude == "AHR2" else ("ATT", "POS", "ORGN")
+    kinds += ("MNT",) if mount else ()
     w = DataFlashWriter(out, kinds)
     conn = mavutil.mavlink_connection(str(tlog))
     origin = False
     last = {}
     while True:
-        m = conn.recv_match(type=["ATTITUDE", "GLOBAL_POSITION_INT", "HOME_POSITION"])
+        m = conn.recv_match(
+            type=[
+                "ATTITUDE",
+                "GLOBAL_POSITION_INT",
+                "HOME_POSITION",
+                "GIMBAL_DEVICE_ATTITUDE_STATUS",
+            ]
+        )
         if m is None:
             break
         kind = m.get_type()
+        if kind == "GIMBAL_DEVICE_ATTITUDE_STATUS" and mount:
+            roll, pitch, yaw = (math.degrees(v) for v in quaternion_to_euler(m.q))
+            yaw_e = yaw + math.degrees(m.delta_yaw)
+            w.write(
+                "MNT", m.time_boot_ms * 1000, 0, roll, roll, pitch, pitch, yaw, yaw, yaw_e, yaw_e
+            )
         if kind == "HOME_POSITION" and not origin:
             w.write("ORGN", 0, 0, m.latitude, m.longitude, m.altitude / 1000.0)
             origin = True
