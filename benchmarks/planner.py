@@ -28,6 +28,7 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
 from camera.geometry import CameraModel  # noqa: E402
+from companion.planning.column_entropy import warm_up  # noqa: E402
 from companion.planning.platform import CoordinatedTurn, PlatformState  # noqa: E402
 from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig  # noqa: E402
 from companion.tracking.camera_sensor import CameraSensor  # noqa: E402
@@ -47,8 +48,10 @@ def clouds(n: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
 
 
 def time_plans(planner: RecedingHorizonPlanner, pts: np.ndarray, repeats: int) -> dict[str, float]:
-    """p50 / p95 wall time of ``planner.plan`` in milliseconds (one warm-up plan first)."""
+    """p50 / p95 wall time of ``planner.plan`` in milliseconds (the compiled kernels and one
+    warm-up plan first)."""
     lw = np.zeros(len(pts))
+    warm_up(planner.motion, planner.config.dt_s)  # (kernels a warm-up plan may not reach)
     planner.plan(STATE, pts, lw, np.random.default_rng(0))
     ms = []
     for r in range(repeats):

@@ -23,8 +23,10 @@ the planner predicts the entropy the filter will report:
 3. **Cubature columns** (spread posteriors: a search, road corridors): the reference's
    ``component_cubature`` (tensor Gauss-Hermite nodes on each component, the mixture summed over
    the components within ``nsigma``), nodes and kernel shared by all columns (one sparse matrix
-   times the parents' weights); outside the footprint the likelihood is a constant, so a column
-   visits only the nodes inside it (the rest are per-parent sums). The reference's values.
+   times the parents' weights, or its compiled sum ``column_kernels.sums_in_reach``); outside the
+   footprint the likelihood is a constant, so a column visits only the nodes inside it (the rest
+   are per-parent sums). The reference's values; the parents whose terms exceed the reference's
+   budget (it gives up on them) are left out before their nodes are summed.
 4. Columns neither fits, and columns without a finite likelihood: ``boers`` at the particles.
 
 Columns equal up to scale share their mixture (``same_columns``). The likelihood comes from a
@@ -36,6 +38,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -43,6 +46,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
+from companion.planning import column_kernels
 from companion.planning.column_grid import grid_entropies
 from companion.planning.column_likelihood import ColumnLikelihood
 from companion.planning.mixture import log_mixture
@@ -51,6 +55,7 @@ CUBATURE_ORDER = 3  # as GridQuadrature's component_cubature
 CUBATURE_NSIGMA = 4.0
 CUBATURE_MAX_TERMS = 400_000
 WEIGHT_DROP = -40.0  # component weights below exp(-40) of a column's largest are dropped
+CUBATURE_BACKEND = "auto"  # the nodes' mixture: "numpy" (the sparse kernel, the reference), "auto"
 
 
 @dataclass(frozen=True)
@@ -73,7 +78,7 @@ def column_entropies(
     motion: Any,
     dt: float,
     likelihood: ColumnLikelihood,
-    log_mix: np.ndarray | None = None,
+    log_mix: np.ndarray | Callable[[np.ndarray], np.ndarray] | None = None,
     rule: ReferenceRule = ReferenceRule(),
 ) -> np.ndarray:
     """Entropy (nats) of eq. (13) for each of U columns (see the module docstring).
@@ -82,8 +87,9 @@ def column_entropies(
     ``x_prev[i]``'s components), ``prior_lw`` (N, P) the parent weight columns (log, any scale per
     column), ``parent`` (U,) each column's parent, ``ll`` (N, U) each column's log-likelihood at
     ``x``, ``likelihood`` the columns' likelihood anywhere (``CameraColumns``), ``log_mix`` (N, P)
-    optionally ``log_mixture(x, x_prev, prior_lw, dt, motion)`` (only the ``boers`` fallback uses
-    it; computed when needed). NaN for a column without mass."""
+    optionally ``log_mixture(x, x_prev, prior_lw, dt, motion)``, or a function of the parent
+    columns ``used`` giving its columns ``used`` (only the ``boers`` fallback uses it; computed
+    when needed). NaN for a column without mass."""
     x_prev = np.asarray(x_prev, float)
     x = np.asarray(x, float)
     prior_lw = np.asarray(prior_lw, float).reshape(len(x), -1)
@@ -112,10 +118,28 @@ def column_entropies(
         used, inv = np.unique(parent[rest], return_inverse=True)
         if log_mix is None:
             lm = log_mixture(x, x_prev, prior_lw[:, used], dt, motion)
+        elif callable(log_mix):
+            lm = np.asarray(log_mix(used), float)
         else:
             lm = np.asarray(log_mix, float)[:, used]
         out[rest] = boers_columns(prior_lw[:, used], inv.reshape(-1), ll[:, rest], lm)
     return out
+
+
+def warm_up(motion: Any, dt: float) -> None:
+    """Compile the numba kernels this estimator may need now (numba compiles each on first
+    use, ~1 s, else inside the first plan that needs it: the mixture at the particles is asked
+    for only by the ``boers`` fallback, so perhaps many plans in): ``column_kernels``' own and
+    ``log_mixture``'s, on a compact and a spread cloud of 300 particles about the origin."""
+    if not column_kernels.COMPILED:
+        return
+    column_kernels.warm_up()
+    ring = np.arange(300) * 2.399963
+    unit = np.stack([np.cos(ring), np.sin(ring)], axis=1) * np.sqrt(np.arange(300) + 0.5)[:, None]
+    sigma = motion.sigma(dt)
+    for scale in (0.1 * sigma, 5.0 * sigma):  # the dense float32 path, then the sparse one
+        x = scale * unit
+        log_mixture(x, x, np.zeros((300, 2)), dt, motion)
 
 
 def same_columns(lw: np.ndarray) -> np.ndarray:
@@ -242,6 +266,20 @@ def _cubature_kernel(
     return csr_matrix((vals.T.ravel(), np.tile(src, n_s), indptr), shape=(n_s * k, k))
 
 
+def cubature_mixture(
+    means: np.ndarray, offs: np.ndarray, var: float, w: np.ndarray, pairs: np.ndarray
+) -> np.ndarray:
+    """``q (S K, P)``: the components' mixture (weights ``w`` (K, P)) at their cubature nodes
+    ``m_j + o_s`` (node-major), each component within ``CUBATURE_NSIGMA`` sigma of the node
+    (``pairs`` the components' pairs within that plus a node's offset): compiled
+    (``column_kernels.sums_in_reach``, the components found by cells) when numba is installed
+    and ``CUBATURE_BACKEND`` allows, else the sparse kernel (the reference)."""
+    if CUBATURE_BACKEND == "numpy" or not column_kernels.COMPILED:
+        return _cubature_kernel(means, offs, var, pairs) @ w
+    radius = CUBATURE_NSIGMA * math.sqrt(var)
+    return column_kernels.sums_in_reach(means, offs, means, var, radius, w)[0]
+
+
 def _in_boxes(points: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The pairs (box, point), sorted by box, of ``points`` (M, 2) inside the boxes (B, 2)."""
     order = np.argsort(points[:, 0], kind="stable")
@@ -289,8 +327,14 @@ def _cubature_columns(
     if len(pairs):
         terms += 2.0 * np.sum(kept[pairs[:, 0]] & kept[pairs[:, 1]], axis=0)
     fits = terms * n_s <= CUBATURE_MAX_TERMS  # (P,) as the reference decides per column
+    if not np.all(fits):  # the reference gives up on the others: not worth their nodes' sums
+        out = np.full(len(cols), np.nan)
+        sub = np.flatnonzero(fits[pidx])
+        if len(sub):
+            out[sub] = _cubature_columns(cols[sub], comps, prior_lw, parent, var, likelihood)
+        return out
     w = np.where(kept, np.exp(np.where(kept, clw - cmax[None, :], 0.0)), 0.0)
-    q = _cubature_kernel(means, offs, var, pairs) @ w  # (S K, P)
+    q = cubature_mixture(means, offs, var, w, pairs)  # (S K, P)
     with np.errstate(divide="ignore"):
         log_q = np.log(q) + (cmax - math.log(2.0 * math.pi * var))[None, :]
     e = (np.exp(log_om)[:, None, None] * w[None, :, :]).reshape(-1, len(used))  # (S K, P)
@@ -347,4 +391,4 @@ def _cubature_columns(
         c = o * rest0 + np.bincount(col, g_in, k)
         n_out = np.where(o > 0.0, o * (np.where(o > 0.0, l_out, 0.0) * rest0 + rest1), 0.0)
         h = cmax[pidx] + m + np.log(c) - (np.bincount(col, n_in, k) + n_out) / c
-    return np.where(fin & (c > 0.0) & fits[pidx], h, np.nan)
+    return np.where(fin & (c > 0.0), h, np.nan)

@@ -46,6 +46,10 @@ CHUNK_NODES = 1 << 17  # grid nodes (padded) of the columns evaluated together
 MIX_REACH = 6.0  # components within 6 sigma of a grid enter its mixture (as planning.mixture)
 F32_CLIP = -28.0  # float32 kernel and weight factors below exp(-28) are 0 (no subnormals)
 BACKEND = "auto"  # the regular cells' loop: "numpy" (the reference), "compiled" or "auto"
+# the per-column lattice mixture: "numpy" (the reference: the float32 products of each column's
+# gathered components) or "compiled" (``column_kernels.banded_lattice_mixture``: each component
+# over its band of nodes); "auto": compiled when numba is installed
+LATTICE = "auto"
 
 
 def grid_entropies(
@@ -107,7 +111,8 @@ def _lattice_mixture(
     the separable kernel ``q = G0 diag(w) G1^T`` in float32, kernel and weight factors below
     ``exp(F32_CLIP)`` set to 0 (a product of three is then a normal float32). One product on
     the union of the grids for every parent when the grids overlap (a compact cloud), else per
-    column over the components within ``MIX_REACH`` sigma of its grid."""
+    column over the components within ``MIX_REACH`` sigma of its grid (compiled: each
+    component over its band of nodes, ``column_kernels.banded_lattice_mixture``, in float64)."""
     means, clw0, cpar = comps
     used, pidx = np.unique(parent[cols], return_inverse=True)
     pidx = pidx.reshape(-1)
@@ -119,17 +124,11 @@ def _lattice_mixture(
     rel = wl - shift[None, :]
     keep = np.any(rel >= F32_CLIP, axis=1)
     means, rel = means[keep], rel[keep]
-    w = np.where(rel >= F32_CLIP, np.exp(np.maximum(rel, F32_CLIP)), 0.0).astype(np.float32)
-    g, span = [], []
-    for k in (0, 1):
-        lo = int(i0[:, k].min())
-        axis = (lo + np.arange(int(i0[:, k].max()) - lo + big[k]) + 0.5) * h
-        arg = (-0.5 / var) * (axis[:, None] - means[None, :, k]) ** 2
-        g.append(np.where(arg >= F32_CLIP, np.exp(np.maximum(arg, F32_CLIP)), 0.0))
-        span.append((i0[:, k] - lo)[:, None] + np.arange(big[k])[None, :])  # (C, n_k) rows
-    g0, g1 = (x.astype(np.float32) for x in g)
+    w = np.where(rel >= F32_CLIP, np.exp(np.maximum(rel, F32_CLIP)), 0.0)
+    first = i0.min(axis=0)
+    axes = [int(i0[:, k].max() - first[k] + big[k]) for k in (0, 1)]
     n_c, k_n, p_n = len(cols), len(means), w.shape[1]
-    union = len(g0) * len(g1)
+    union = axes[0] * axes[1]
     cost_union = union * k_n * (1.0 + p_n / 20.0)
     per_component = n_c * (2.0 * big.sum() + big.prod() / 20.0)  # the batched path's, per k_c
     near = None
@@ -140,6 +139,22 @@ def _lattice_mixture(
             (means[None] >= lo_c[:, None]) & (means[None] <= hi_c[:, None]), axis=2
         )
         k_c = max(int(near.sum(axis=1).max(initial=0)), 1)
+    if near is not None and cost_union >= per_component * k_c and _compiled_lattice():
+        q = column_kernels.banded_lattice_mixture(
+            i0, np.asarray(big, np.int64), h, np.ascontiguousarray(means), w, pidx, var,
+            F32_CLIP, MIX_REACH * math.sqrt(var),
+        )  # fmt: skip
+        with np.errstate(divide="ignore"):
+            lq = np.log(q)
+        return lq + (shift[pidx] - math.log(2.0 * math.pi * var))[:, None, None]
+    g, span = [], []
+    for k in (0, 1):
+        axis = (first[k] + np.arange(axes[k]) + 0.5) * h
+        arg = (-0.5 / var) * (axis[:, None] - means[None, :, k]) ** 2
+        g.append(np.where(arg >= F32_CLIP, np.exp(np.maximum(arg, F32_CLIP)), 0.0))
+        span.append((i0[:, k] - first[k])[:, None] + np.arange(big[k])[None, :])  # (C, n_k) rows
+    g0, g1 = (x.astype(np.float32) for x in g)
+    w = w.astype(np.float32)
     if near is None or cost_union < per_component * k_c:
         kern = (g0[:, None, :] * g1[None, :, :]).reshape(union, k_n)
         q_all = (kern @ w).reshape(len(g0), len(g1), p_n)
@@ -158,6 +173,10 @@ def _lattice_mixture(
     with np.errstate(divide="ignore"):
         lq = np.log(q).astype(float)
     return lq + (shift[pidx] - math.log(2.0 * math.pi * var))[:, None, None]
+
+
+def _compiled_lattice() -> bool:
+    return LATTICE == "compiled" or (LATTICE == "auto" and column_kernels.COMPILED)
 
 
 @dataclass

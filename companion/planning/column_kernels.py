@@ -1,11 +1,15 @@
-"""Compiled loops of the batched grid entropy (``planning.column_grid``).
+"""Compiled loops of the batched grid entropy (``planning.column_grid``) and its neighbours.
 
 ``regular_sums`` is ``column_grid``'s rule for the cells no cut crosses (a tensor Gauss-Legendre
 rule per cell on ``log f`` interpolated from the 3 x 3 nodes around), compiled with numba when
 the optional ``fast`` extra is installed; the numpy version in ``column_grid`` is the reference
-it is tested against; ``inside_linear`` and ``inside_share`` are ``column_likelihood``'s
-footprint tests (numpy references in ``CameraColumns``). ``COMPILED`` says whether the
-compiled versions exist. Pure array code.
+it is tested against; ``banded_lattice_mixture`` is ``column_grid``'s per-column mixture on its
+lattice, each component summed over its band of nodes only (the reference: the float32 products
+of the gathered components); ``inside_linear`` and ``inside_share`` are ``column_likelihood``'s
+footprint tests (numpy references in ``CameraColumns``); ``sums_in_reach`` is the Gaussian sum
+truncated at a radius that ``column_entropy``'s cubature nodes and ``planning.mixture``'s sparse
+mixture need, without building their sparse kernels (the references). ``COMPILED`` says
+whether the compiled versions exist. Pure array code.
 """
 
 from __future__ import annotations
@@ -210,3 +214,124 @@ if numba is not None:
                     prod *= 1.0 - min(max(f, 0.0), 1.0)
                 out[k, m] = prod
         return out
+
+    @numba.njit(cache=False, error_model="numpy")
+    def _sums_in_cells(
+        centres, offs, sources, var, r2, w, start, order, lo, n_cells, cell
+    ):  # pragma: no cover - compiled
+        """``sums_in_reach``'s loop: the candidate sources of each centre from the 3 x 3 cells
+        around its own (side ``cell`` >= the radius + the largest offset; ``order`` the sources
+        sorted by cell, ``start`` each cell's first)."""
+        m_n, n_s, p_n = centres.shape[0], offs.shape[0], w.shape[1]
+        q = np.zeros((n_s * m_n, p_n))
+        hits = np.zeros(m_n, np.int64)
+        for j in range(m_n):
+            c0 = math.floor((centres[j, 0] - lo[0]) / cell)
+            c1 = math.floor((centres[j, 1] - lo[1]) / cell)
+            for a in range(max(c0 - 1, 0), min(c0 + 2, n_cells[0])):
+                for b in range(max(c1 - 1, 0), min(c1 + 2, n_cells[1])):
+                    c = a * n_cells[1] + b
+                    for t in range(start[c], start[c + 1]):
+                        i = order[t]
+                        e0 = centres[j, 0] - sources[i, 0]
+                        e1 = centres[j, 1] - sources[i, 1]
+                        for s in range(n_s):
+                            d0 = e0 + offs[s, 0]
+                            d1 = e1 + offs[s, 1]
+                            d2 = d0 * d0 + d1 * d1
+                            if d2 <= r2:
+                                hits[j] += 1
+                                kv = math.exp((-0.5 / var) * d2)
+                                row = s * m_n + j
+                                for p in range(p_n):
+                                    q[row, p] += kv * w[i, p]
+        return q, hits
+
+    @numba.njit(cache=False, error_model="numpy")
+    def _axis_bands(m, h, var, clip, nb):  # pragma: no cover - compiled
+        """Per component the first lattice index (K,) of its band of ``nb`` nodes ``(L + 1/2) h``
+        along one axis and its kernel factors there (K, nb), below ``exp(clip)`` 0."""
+        first = np.empty(len(m), np.int64)
+        f = np.zeros((len(m), nb))
+        dmax = math.sqrt(-2.0 * var * clip)
+        for j in range(len(m)):
+            first[j] = math.floor((m[j] - dmax) / h - 0.5)
+            for t in range(nb):
+                arg = (-0.5 / var) * ((first[j] + t + 0.5) * h - m[j]) ** 2
+                if arg >= clip:
+                    f[j, t] = math.exp(arg)
+        return first, f
+
+    @numba.njit(cache=False, error_model="numpy")
+    def banded_lattice_mixture(i0, big, h, means, w, pidx, var, clip, reach):  # pragma: no cover
+        """See ``column_grid._lattice_mixture`` (the numpy reference, in float32): per column
+        ``c`` the sum over the components ``j`` (within ``reach`` of its grid's cells, weight
+        > 0) of ``w[j, pidx[c]] g0 g1`` with ``g = exp(-d^2 / 2 var)`` at its nodes
+        ``(i0[c] + i + 1/2) h``, factors below ``exp(clip)`` 0: each component only over the
+        band of lattice nodes where its factors are not (``|d| <= sqrt(-2 var clip)``), the
+        factors computed once per component."""
+        n_c, n0, n1 = i0.shape[0], big[0], big[1]
+        nb = math.ceil(2.0 * math.sqrt(-2.0 * var * clip) / h) + 2
+        first0, f0 = _axis_bands(means[:, 0], h, var, clip, nb)
+        first1, f1 = _axis_bands(means[:, 1], h, var, clip, nb)
+        q = np.zeros((n_c, n0, n1))
+        for c in range(n_c):
+            p = pidx[c]
+            lo0, hi0 = i0[c, 0] * h - reach, (i0[c, 0] + n0) * h + reach
+            lo1, hi1 = i0[c, 1] * h - reach, (i0[c, 1] + n1) * h + reach
+            for j in range(means.shape[0]):
+                wj = w[j, p]
+                m0, m1 = means[j, 0], means[j, 1]
+                if not (wj > 0.0 and m0 >= lo0 and m0 <= hi0 and m1 >= lo1 and m1 <= hi1):
+                    continue
+                s0 = first0[j] - i0[c, 0]  # the band's first node, in the grid's rows
+                s1 = first1[j] - i0[c, 1]
+                a0, a1 = max(s0, 0), min(s0 + nb, n0)
+                b0, b1 = max(s1, 0), min(s1 + nb, n1)
+                for a in range(a0, a1):
+                    fa = wj * f0[j, a - s0]
+                    if fa == 0.0:
+                        continue
+                    row = q[c, a]
+                    for b in range(b0, b1):
+                        row[b] += fa * f1[j, b - s1]
+        return q
+
+
+def sums_in_reach(
+    centres: np.ndarray,
+    offs: np.ndarray,
+    sources: np.ndarray,
+    var: float,
+    radius: float,
+    w: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Gaussian sums truncated at ``radius``, compiled (numba required: the callers keep their
+    sparse-matrix references): ``q[(s, j), :] = sum_i exp(-d^2 / 2 var) w[i, :]`` over the
+    sources ``i`` (K, 2) with ``d = |centres[j] + offs[s] - sources[i]| <= radius`` (rows
+    offset-major, (S M, P)), and each centre's count of such (source, offset) pairs (M,)."""
+    sources = np.ascontiguousarray(sources, float)
+    cell = (radius + float(np.max(np.linalg.norm(offs, axis=1)))) * (1.0 + 1e-9)
+    lo = sources.min(axis=0)
+    n_cells = np.floor((sources.max(axis=0) - lo) / cell).astype(np.int64) + 1
+    ids = np.floor((sources - lo) / cell).astype(np.int64)
+    cid = ids[:, 0] * n_cells[1] + ids[:, 1]
+    order = np.argsort(cid, kind="stable")
+    start = np.searchsorted(cid[order], np.arange(n_cells[0] * n_cells[1] + 1))
+    return _sums_in_cells(
+        np.ascontiguousarray(centres, float), np.ascontiguousarray(offs, float), sources,
+        float(var), radius * radius, np.ascontiguousarray(w, float), start, order, lo, n_cells,
+        cell,
+    )  # fmt: skip
+
+
+def warm_up() -> None:
+    """Compile ``sums_in_reach`` and ``banded_lattice_mixture`` now, on tiny inputs (numba
+    compiles on first use: ~1 s each, else inside the first plan that needs them)."""
+    if not COMPILED:
+        return
+    pts, w = np.zeros((2, 2)), np.ones((2, 1))
+    sums_in_reach(pts, np.zeros((1, 2)), pts, 1.0, 1.0, w)
+    i0 = np.zeros((1, 2), np.int64)
+    banded_lattice_mixture(i0, np.array([2, 2], np.int64), 1.0, pts, w, np.zeros(1, np.int64),
+                           1.0, -28.0, 6.0)  # fmt: skip

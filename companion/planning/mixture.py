@@ -7,8 +7,9 @@ column of the batched evaluation (``planning.scoring``): sparse (KD-tree pairs w
 with the exact path to ~1e-7 nats; on large clouds its blocks of (points, components) that are all
 beyond the clip are skipped), or, with ``binned=True``, the grid sum of ``planning.grid_mixture``
 for a large compact cloud when ``binned_is_cheaper`` says so (absolute error <= 1.1e-5 of the
-column weight). The compiled float32 loops are in ``planning.kernels32``. Kept apart from the
-planner because it is the numerical core: pure functions on arrays, no planner state.
+column weight). The compiled float32 loops are in ``planning.kernels32``, the compiled sparse sum
+in ``planning.column_kernels``. Kept apart from the planner because it is the numerical core:
+pure functions on arrays, no planner state.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.spatial import cKDTree
 
-from companion.planning import kernels32
+from companion.planning import column_kernels, kernels32
 from companion.planning.grid_mixture import grid_cost, grid_mixture
 
 TRUNCATE_SIGMAS = 6.0  # mixture terms beyond 6 sigma (< 2e-8 of the peak) are dropped
@@ -42,6 +43,8 @@ BINNED_PAIR_COST = 70.0  # binned_is_cheaper's cost model (multiply-add equivale
 BINNED_MAC_COST = 6.0
 BINNED_MIN_PAIRS = 1 << 22  # (point, component) pairs from which the binned sum may be chosen
 SPARSE_PAIR_SHARE = 0.1  # sparse mixture when fewer than this share of pairs are in reach
+SPARSE_BACKEND = "auto"  # the sparse sum: "numpy" (KD-tree pairs, a sparse matrix: the
+#   reference) or "auto" (``column_kernels.sums_in_reach`` when numba is installed)
 
 
 def log_mixture(
@@ -66,13 +69,17 @@ def log_mixture(
     reach = TRUNCATE_SIGMAS * math.sqrt(var)
     sparse = pairs_within_reach(x, means, reach) < SPARSE_PAIR_SHARE * len(x) * len(means)
     if sparse:
-        pairs = cKDTree(x).sparse_distance_matrix(cKDTree(means), reach, output_type="ndarray")
-        kern = coo_matrix(
-            (np.exp((-0.5 / var) * pairs["v"] ** 2), (pairs["i"], pairs["j"])),
-            shape=(len(x), len(means)),
-        ).tocsr()
-        mix = kern @ wcomp
-        empty = np.flatnonzero(np.diff(kern.indptr) == 0)
+        if SPARSE_BACKEND == "numpy" or not column_kernels.COMPILED:
+            pairs = cKDTree(x).sparse_distance_matrix(cKDTree(means), reach, output_type="ndarray")
+            kern = coo_matrix(
+                (np.exp((-0.5 / var) * pairs["v"] ** 2), (pairs["i"], pairs["j"])),
+                shape=(len(x), len(means)),
+            ).tocsr()
+            mix = kern @ wcomp
+            empty = np.flatnonzero(np.diff(kern.indptr) == 0)
+        else:  # the same sum, compiled, without the sparse matrix
+            mix, hits = column_kernels.sums_in_reach(x, np.zeros((1, 2)), means, var, reach, wcomp)
+            empty = np.flatnonzero(hits == 0)
         if len(empty):
             mix[empty] = dense_kernel(x[empty], means, var) @ wcomp
     elif mixture == "float32":

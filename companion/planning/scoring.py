@@ -215,7 +215,7 @@ class StepColumns:
     sensors: list | None = None
     motion: Any = None
     dt: float = 0.0
-    log_mix: np.ndarray | None = None
+    log_mix: Any = None  # (N, P) or a function of the columns asked for (``_LazyMixture``)
 
 
 def _pl_columns(step: StepColumns, logf: np.ndarray) -> np.ndarray:
@@ -350,7 +350,10 @@ def _fast_steps(
             last.append((*last_look, empty_a))
         if kl > 1:
             stage = np.hstack(stage_parts)
-        log_mix = log_mixture(x, x_stage, stage, dt_look, motion, mixture, binned)  # (N, U)
+        if column_entropy is quadrature_columns:  # it reads the mixture only in its fallback
+            log_mix = _LazyMixture(x, x_stage, stage, dt_look, motion, mixture, binned)
+        else:
+            log_mix = log_mixture(x, x_stage, stage, dt_look, motion, mixture, binned)  # (N, U)
         # the last look: the step's filtering columns and the entropy of eq. (13) at its end
         new_cols, new_logf, col_sid, col_ll, col_group, col_z = [], [], [], [], [], []
         n_new = 0
@@ -363,8 +366,9 @@ def _fast_steps(
                 sid = stage_uid[g, fresh]
                 ll_fresh = ll[fresh].T
                 new_cols.append(stage[:, sid] + ll_fresh)
-                new_logf.append(ll_fresh + log_mix[:, sid])
-                if column_entropy is quadrature_columns:  # what only the quadrature reads
+                if column_entropy is not quadrature_columns:
+                    new_logf.append(ll_fresh + log_mix[:, sid])
+                else:  # what only the quadrature reads
                     col_sid.append(sid)
                     col_ll.append(ll_fresh)
                     col_group.append(np.full(len(fresh), g))
@@ -389,13 +393,26 @@ def _fast_steps(
                 dt_look,
                 log_mix,
             )
-        h = column_entropy(step, np.hstack(new_logf))
+        h = column_entropy(step, np.hstack(new_logf) if new_logf else None)
         ent[:, :, k] = h[new_uid[gid]]
         cols = cols - _col_max(cols)[None, :]  # scale: every use of a column is invariant
         uid = new_uid
         parent_gid = gid
         x_prev = x
     return Evaluation(ent.sum(axis=2), ent, det)
+
+
+class _LazyMixture:
+    """``log_mixture(x, x_old, stage[:, used], ...)``, computed only when asked, for the stage
+    columns ``used`` (P,): ``planning.column_entropy`` reads the mixture at the particles only
+    for its ``boers`` fallback (the columns neither of its rules fits)."""
+
+    def __init__(self, x, x_old, stage, dt, motion, mixture, binned) -> None:
+        self.args = (x, x_old, stage, dt, motion, mixture, binned)
+
+    def __call__(self, used: np.ndarray) -> np.ndarray:
+        x, x_old, stage, dt, motion, mixture, binned = self.args
+        return log_mixture(x, x_old, stage[:, used], dt, motion, mixture, binned)
 
 
 def _unique_columns(

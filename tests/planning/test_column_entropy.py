@@ -11,12 +11,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from companion.planning import column_grid, column_kernels, column_likelihood
+from companion.planning import (
+    column_entropy,
+    column_grid,
+    column_kernels,
+    column_likelihood,
+    mixture,
+)
 from companion.planning.column_entropy import (
     boers_columns,
     column_entropies,
     reference_rule,
     same_columns,
+    warm_up,
 )
 from companion.planning.column_likelihood import CameraColumns
 from companion.tracking.entropy import GridQuadrature, boers
@@ -267,3 +274,111 @@ def test_camera_columns_batched_paths_equal_per_group(planner_steps, monkeypatch
         ref_in, ref_out = lik.parts(int(step.group[cols[e]]), pts[pt[e]][None], cols[e : e + 1])
         assert ll[:, e] == pytest.approx(ref_in[:, 0, 0], abs=1e-12)
         assert out[:, e] == pytest.approx(ref_out[:, 0], abs=1e-12)
+
+
+def test_compiled_sums_equal_their_sparse_references(planner_steps, monkeypatch):
+    """The compiled sums in reach (``column_kernels.sums_in_reach``) and the banded lattice
+    mixture against their numpy references, on the spread cloud's planner steps: the cubature
+    nodes' mixture and ``log_mixture``'s sparse path to rounding, the column entropies (the
+    banded sum in float64 against the float32 products) within 1e-5 nat."""
+    assert column_kernels.COMPILED
+    cloud, steps = planner_steps["spread"]
+    banded = []
+    real = column_kernels.banded_lattice_mixture
+    monkeypatch.setattr(
+        column_kernels, "banded_lattice_mixture", lambda *a: banded.append(1) or real(*a)
+    )
+    cubature = 0
+    for step in steps[1::2]:
+        got = {}
+        for backend in ("numpy", "auto"):
+            monkeypatch.setattr(column_entropy, "CUBATURE_BACKEND", backend)
+            monkeypatch.setattr(column_grid, "LATTICE", backend)
+            got[backend] = _batched(step, cloud.motion)
+        assert np.all(np.isfinite(got["auto"]))
+        assert np.allclose(got["auto"], got["numpy"], atol=1e-5, rtol=0.0)
+        cub = ~_grid_flags(step, cloud.motion)
+        cubature += int(cub.sum())
+        assert np.allclose(got["auto"][cub], got["numpy"][cub], atol=1e-9, rtol=0.0)
+        mix = {}
+        for backend in ("numpy", "auto"):
+            monkeypatch.setattr(mixture, "SPARSE_BACKEND", backend)
+            mix[backend] = mixture.log_mixture(
+                step.x, step.x_prev, step.prior_lw, 1.0, cloud.motion
+            )
+        fin = np.isfinite(mix["numpy"])
+        assert np.array_equal(np.isfinite(mix["auto"]), fin) and fin.mean() > 0.2
+        assert np.allclose(mix["auto"][fin], mix["numpy"][fin], atol=1e-10, rtol=0.0)
+    assert banded and cubature > 0
+    reach = mixture.TRUNCATE_SIGMAS * cloud.motion.sigma(1.0)
+    pairs = mixture.pairs_within_reach(steps[1].x, steps[1].x_prev, reach)
+    assert pairs < mixture.SPARSE_PAIR_SHARE * len(steps[1].x) ** 2  # the sparse path ran
+
+
+def test_cubature_leaves_out_only_the_columns_the_reference_gives_up(planner_steps, monkeypatch):
+    """With a smaller term budget some parents no longer fit: their columns fall back to
+    ``boers`` at the particles (the mixture asked for lazily, only for them), every other
+    column keeps its value."""
+    cloud, steps = planner_steps["spread"]
+    step = steps[3]
+    full = _batched(step, cloud.motion)
+    cub = ~_grid_flags(step, cloud.motion)
+    mixed = False
+    for budget in (10_000, 30_000, 100_000, 300_000):
+        monkeypatch.setattr(column_entropy, "CUBATURE_MAX_TERMS", budget)
+        lik = CameraColumns(step.sensors, step.group, step.z)
+        asked = []
+
+        def lazy(used, asked=asked):
+            asked.append(len(used))
+            return step.log_mix[:, used]
+
+        args = (step.x_prev, step.x, step.prior_lw, step.parent, step.ll, cloud.motion, 1.0, lik)
+        got = column_entropies(*args, lazy)
+        eager = column_entropies(*args, step.log_mix)
+        assert np.array_equal(got, eager)  # the lazy mixture gives the eager one's values
+        same = np.isclose(got, full, atol=1e-12, rtol=0.0)
+        assert np.all(same[~cub])  # grid columns untouched
+        fell = cub & ~same
+        if fell.any():
+            assert asked and asked[0] <= len(np.unique(step.parent[fell]))
+            lw, par = step.prior_lw, step.parent[fell]
+            ref = boers_columns(lw, par, step.ll[:, fell], step.log_mix)
+            assert np.allclose(got[fell], ref, atol=1e-9, rtol=0.0)
+            mixed |= bool(np.any(cub & same))
+        else:
+            assert not asked
+    assert mixed
+
+
+def test_warm_up_compiles_what_the_plans_use():
+    """After ``warm_up`` a plan with the batched estimator compiles nothing more (numba compiles
+    on first use: ~1 s inside some later plan otherwise), on a spread and a tight cloud."""
+    assert column_kernels.COMPILED
+    from companion.planning import kernels32
+    from companion.planning.platform import CoordinatedTurn, PlatformState
+    from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
+
+    cloud = bench.build_cloud("spread", 500, 0)
+    warm_up(cloud.motion, 1.0)
+    kernels = [
+        column_kernels._sums_in_cells,
+        column_kernels.banded_lattice_mixture,
+        *(
+            getattr(kernels32, n)
+            for n in dir(kernels32)
+            if hasattr(getattr(kernels32, n), "py_func")
+        ),
+    ]
+    before = [len(k.signatures) for k in kernels]
+    assert all(before[:2])
+    planner = RecedingHorizonPlanner(
+        CoordinatedTurn(0.2), cloud.motion, bench.SENSOR, RhcConfig(estimator="quadrature")
+    )
+    state = PlatformState(-250.0, -200.0, math.radians(45.0), 20.0, 150.0)
+    rng = np.random.default_rng(5)
+    ahead = np.array([state.north_m, state.east_m]) + 60.0 / math.sqrt(2.0)
+    tight = ahead + rng.normal(0.0, [6.0, 3.0], (500, 2))
+    for pts in (rng.uniform([-300.0, -220.0], [0.0, -20.0], (500, 2)), tight):
+        planner.plan(state, pts, np.zeros(500), np.random.default_rng(1))
+    assert [len(k.signatures) for k in kernels] == before
