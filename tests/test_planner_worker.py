@@ -155,3 +155,31 @@ def test_the_companion_does_not_import_the_planning_stack():
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_the_warm_up_compiles_the_accurate_estimators_kernels_too():
+    """The mixture at the particles (its float32 kernels) is asked for only by the quadrature
+    estimator's fallback, perhaps many plans in: the warm-up compiles it, not that plan. In a
+    fresh process, where nothing was compiled before."""
+    import subprocess
+    import sys
+
+    pytest.importorskip("numba")
+    code = (
+        "import dataclasses, numpy as np\n"
+        "from tests.test_planner_worker import CFG, STATE\n"
+        "from companion.live.planner_worker import PlanController\n"
+        "from companion.pipeline.builders import build_motion, build_sensor\n"
+        "from companion.planning import kernels32\n"
+        "p = {**CFG.planner, 'estimator': 'quadrature', 'deadline_ms': 600000}\n"
+        "cfg = dataclasses.replace(CFG, planner=p)\n"
+        "rng = np.random.default_rng(4)\n"
+        "PlanController(cfg, build_motion(cfg), build_sensor(cfg), rng).warm_up(STATE, 200)\n"
+        "names = ('kernel_exponents32_given_min', 'matmul_skip_zeros')\n"
+        "print([len(getattr(kernels32, n).signatures) for n in names])\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=240, cwd=ROOT
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "[1, 1]", out.stdout

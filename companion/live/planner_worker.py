@@ -113,6 +113,11 @@ class PlanController:
         if self.planner is None:
             return 0.0
         t0 = time.perf_counter()
+        if self.planner.config.estimator == "quadrature":  # kernels a later plan may first need
+            from companion.planning.column_entropy import warm_up
+
+            cfg = self.planner.config
+            warm_up(self.planner.motion, cfg.dt_s / max(cfg.frames_per_step, 1))
         rng = np.random.default_rng(0)
         ahead = np.array([state.north_m, state.east_m]) + 100.0 * np.array(
             [np.cos(state.yaw), np.sin(state.yaw)]
