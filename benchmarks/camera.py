@@ -20,7 +20,8 @@ Keys written (640 x 480, 24 deg hfov, default renderer with distractors on):
   in and out of view, distractors on), counted as in ``camera.evaluate`` (its docstring defines
   full/partial/absent frames, which detection is the target, recall and precision).
 - ``tiles_cached``, ``tile_cache_mb``, ``peak_rss_mb``: memory after the random frames, which
-  are spread over a 2 km x 2 km area (the tile cache is bounded by ``tile_cache_mb``, 64 MB by default).
+  are spread over a 2 km x 2 km area (the tile cache is bounded by ``tile_cache_mb``, 64 MB by
+  default).
 Load (``os.getloadavg``) is recorded beside the timings: the machine is shared.
 """
 
