@@ -17,9 +17,10 @@ demo: $(STAMP)
 	$(VPY) -m companion.demo --out out/demo
 
 # two pytest-xdist workers: the end-to-end flights wait on the wall clock, so two at a time
-# share the 2 cores and the suite takes about 10 minutes instead of 16
+# share the 2 cores; the slow ones go first (tests/conftest.py), handed out one at a time
+# (--maxschedchunk 1: xdist's default first batch would give one worker all of them)
 test: $(STAMP) browser
-	$(VPY) -m pytest -n 2
+	$(VPY) -m pytest -n 2 --maxschedchunk 1
 
 # tests/web drive a real browser: Debian's chromium and its chromedriver, installed here when
 # missing and we may (root); otherwise the browser test skips and says why

@@ -107,9 +107,11 @@ class PlanController:
         return PlanResult(req.time_s, seq, req.state.speed_mps, ms, summary, path)
 
     def warm_up(self, state: PlatformState, n: int) -> float:
-        """Plan once, without a deadline, on a made-up cloud of ``n`` particles ahead of
-        ``state`` with a generator of its own (this controller's stays as it was), so that the
-        planner's numba kernels are compiled before the first real plan; the seconds it took."""
+        """Plan, without a deadline, on made-up clouds of ``n`` particles ahead of ``state``, a
+        search's spread one and a tracked target's tight one (their mixtures take different
+        kernels), with a generator of its own (this controller's stays as it was), so that the
+        planner's numba kernels are compiled before the real plans (on a slow machine the first
+        plan after the first detection took 3.1 s compiling); the seconds it took."""
         if self.planner is None:
             return 0.0
         t0 = time.perf_counter()
@@ -122,8 +124,9 @@ class PlanController:
         ahead = np.array([state.north_m, state.east_m]) + 100.0 * np.array(
             [np.cos(state.yaw), np.sin(state.yaw)]
         )
-        positions = rng.normal(ahead, 30.0, (n, 2))
-        self.planner.plan(state, positions, np.zeros(n), rng)
+        for spread_m in (30.0, 3.0):
+            positions = rng.normal(ahead, spread_m, (n, 2))
+            self.planner.plan(state, positions, np.zeros(n), rng)
         return time.perf_counter() - t0
 
 

@@ -251,6 +251,7 @@ def test_progress_bar_only_on_a_terminal():
 # executors: local pool against a Dask LocalCluster on 127.0.0.1
 
 
+@pytest.mark.slow
 def test_local_and_dask_give_identical_runs(tmp_path, capsys):
     from distributed import LocalCluster
 
@@ -301,6 +302,7 @@ def test_dask_local_cluster_executor(tmp_path):
 # killed halfway and rerun
 
 
+@pytest.mark.slow
 def test_killed_campaign_resumes_without_loss_or_repeat(tmp_path):
     path = tiny(tmp_path, seeds=8, horizons=(2, 3), duration=5.0)  # 24 runs
     out = tmp_path / "out"

@@ -68,6 +68,7 @@ def undisturbed(tmp_path_factory) -> dict[str, dict]:
     return results_by_id(out / "results.jsonl")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("executor", ["local", "dask"])
 def test_a_worker_killed_mid_run_changes_no_result(tmp_path, undisturbed, executor):
     out = tmp_path / "killed"

@@ -70,6 +70,7 @@ def _last_step_time(steps: Path) -> float | None:
     return None
 
 
+@pytest.mark.slow
 @pytest.mark.e2e
 def test_disk_full_during_companion_run(sitl, tmp_path):
     disk = tmp_path / "disk"

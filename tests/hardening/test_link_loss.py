@@ -28,6 +28,7 @@ SCENARIO = ROOT / "tests" / "data" / "e2e_track.toml"
 GUIDED = 15
 
 
+@pytest.mark.slow
 @pytest.mark.e2e
 def test_companion_killed_sim_loiters_within_3_5_s(sitl, tmp_path) -> None:
     home = load_scenario(SCENARIO).home

@@ -37,6 +37,7 @@ def _replay(dataset, video: Path, out: Path, *extra: str) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
+@pytest.mark.slow
 def test_recordings_are_h264_and_old_mp4v_ones_still_replay(dataset, tmp_path: Path) -> None:
     assert codec_of(dataset.video) == "h264"  # flightsim run --record: camera.mp4
     new = _replay(dataset, dataset.video, tmp_path / "h264")

@@ -69,6 +69,7 @@ def _reengage_after_link_loss(comp: CompanionProcess, timeout_s: float) -> int:
     return sent
 
 
+@pytest.mark.slow
 @pytest.mark.e2e
 def test_companion_adapts_to_telemetry_held_at_10_hz(sitl, tmp_path):
     mav_port, video_port = free_port(), free_port(socket.SOCK_STREAM)
@@ -108,6 +109,7 @@ def test_companion_adapts_to_telemetry_held_at_10_hz(sitl, tmp_path):
     assert np.sqrt(np.mean(errors**2)) <= 20.0, (np.median(errors), errors.max())
 
 
+@pytest.mark.slow
 @pytest.mark.e2e
 def test_slow_telemetry_sizes_the_pose_gap_and_keeps_the_setpoint_rate(sitl, tmp_path):
     """Telemetry held at 1.5 Hz, in real time: samples 0.67 s apart, beyond the configured 0.5 s

@@ -37,6 +37,7 @@ def _speed_commands(tlog: Path) -> set[float]:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.e2e
 def test_companion_acquires_and_tracks(sitl, tmp_path):
     mav_port, video_port = free_port(), free_port(socket.SOCK_STREAM)

@@ -22,6 +22,7 @@ warm_restart = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(warm_restart)
 
 
+@pytest.mark.slow
 @pytest.mark.e2e
 @pytest.mark.parametrize(
     ("engage_again", "after_acquisition_s"),
