@@ -36,19 +36,6 @@ def quaternion_to_euler(q: Any) -> tuple[float, float, float]:
     return roll, pitch, yaw
 
 
-def euler_to_quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """The unit quaternion (w, x, y, z) of ZYX Euler angles (radians)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-
-
 def yaw_is_earth_frame(flags: int) -> bool:
     """Whether a gimbal attitude's yaw is from north (else from the vehicle's heading)."""
     if flags & YAW_IN_EARTH_FRAME:

@@ -16,10 +16,10 @@ from companion.link.gimbal import (
     GimbalLimits,
     RateLimitedPointing,
     attitude_in_vehicle_frame,
-    euler_to_quaternion,
     look_at,
     quaternion_to_euler,
 )
+from companion.link.profiles import quaternion_from_euler as euler_to_quaternion
 
 
 def test_the_flags_are_the_protocols():
