@@ -271,8 +271,9 @@ def _loop(args, sim, endpoint, frames, outs, recorder, truth, truth_record, stop
     ticks = 0
     warm: tuple[float, float] | None = None
     endpoint.service()
-    held_s = _hold_until_peer(endpoint, stop) if args.wait_for_peer else 0.0
-    if held_s:
+    held_s = 0.0
+    if args.wait_for_peer:
+        held_s = _hold_until_peer(endpoint, stop)
         wall_t0 = anchor_wall = time.monotonic()
     while not stop.stop:
         if args.duration is not None and sim.time_s - sim_t0 >= args.duration - 1e-9:
@@ -345,7 +346,7 @@ def _hold_until_peer(endpoint, stop) -> float:
         endpoint.service()
     if not stop.stop:
         log.info("MAVLink peer heard after %.2f s: the sim clock starts", time.monotonic() - start)
-    return max(time.monotonic() - start, 1e-9)
+    return time.monotonic() - start
 
 
 def _summary(args, scenario, seed, sim, endpoint, frames, recorder, pacing) -> dict[str, Any]:

@@ -70,10 +70,6 @@ class LookAtPointing:
         self.period_s = 1.0 / hz
         self._next = -math.inf
 
-    def start(self) -> None:
-        """Ask for the manager's limits and for the attitude reports the frames need."""
-        self.link.request_gimbal(ATTITUDE_STATUS_HZ)
-
     def step(self, t_ap: float, engaged: bool, particles) -> bool:
         """Send the pointing due at autopilot time ``t_ap`` at the ``aim_point`` of
         ``particles()`` (the filter's ParticleSet, taken only when a command is due); True when

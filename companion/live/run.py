@@ -22,7 +22,7 @@ import numpy as np
 from companion.link.engagement import Engagement, SpeedCommandGate
 from companion.link.mavlink_link import AutopilotLink
 from companion.live.checkpoint import LiveCheckpoints
-from companion.live.gimbal_pointing import LookAtPointing
+from companion.live.gimbal_pointing import ATTITUDE_STATUS_HZ, LookAtPointing
 from companion.live.history import PlanLog, TrackLog
 from companion.live.planner_worker import PlannerWorker, PlanRequest, PlanResult
 from companion.pipeline.builders import (
@@ -118,7 +118,7 @@ class LiveRun:
         self.video = None
         self.home: Home | None = None
         self.view = None  # the live web view (--web)
-        self.pointing: LookAtPointing | None = None  # with [camera.gimbal]
+        self.pointing: LookAtPointing | None = None  # [camera.gimbal], gimbal_policy look-at
 
     # -- set-up -------------------------------------------------------------------------
     def start(self) -> None:
@@ -127,6 +127,8 @@ class LiveRun:
         self.home = self.link.wait_home(timeout_s=10.0)
         self.engagement = Engagement(self.link.profile, engage=self.args.engage)
         if self.cfg.camera.gimbal is not None:  # the frames need the gimbal's attitude reports
+            self.link.request_gimbal(ATTITUDE_STATUS_HZ)
+        if self.cfg.camera.gimbal is not None and lk["gimbal_policy"] == "look-at":
             self.pointing = LookAtPointing(
                 self.link,
                 self.cfg.camera,
@@ -134,9 +136,6 @@ class LiveRun:
                 lk["gimbal_hz"],
                 self.cfg.detection_range_m,
             )
-            self.pointing.start()
-            if lk["gimbal_policy"] != "look-at":
-                self.pointing.period_s = math.inf  # reports only: the gimbal is left alone
         self.source = open_source(
             self.args.video, self.link.timesync.to_boot, lk["video_latency_s"]
         ).start()

@@ -20,6 +20,7 @@ from companion.link.gimbal import (
     quaternion_to_euler,
 )
 from companion.link.profiles import quaternion_from_euler as euler_to_quaternion
+from tests.link.conftest import until
 
 
 def test_the_flags_are_the_protocols():
@@ -140,29 +141,13 @@ def test_reports_put_the_gimbal_into_the_pose_history_in_the_vehicle_frame():
     assert reports.device_id == 154 and reports.limits == GimbalLimits(-1.5, 0.3, -2.0, 2.0)
 
 
-def test_the_link_points_the_gimbal_in_the_vehicle_frame_over_udp():
-    import time
-
-    from companion.link.mavlink_link import AutopilotLink
-    from tests.link.fake_autopilot import FakeAutopilot
-    from tests.sitl.conftest import free_port
-
-    port = free_port()
-    link = AutopilotLink(f"udpin:127.0.0.1:{port}")
-    peer = FakeAutopilot(port, mav.MAV_AUTOPILOT_ARDUPILOTMEGA, 12)
-    try:
-        link.open(wait_s=10.0)
-        assert not link.point_gimbal(float("nan"), 0.0)
-        assert link.point_gimbal(-0.8, 0.25)
-        deadline = time.monotonic() + 5.0
-        while "GIMBAL_MANAGER_SET_PITCHYAW" not in peer.last and time.monotonic() < deadline:
-            time.sleep(0.02)
-        m = peer.last["GIMBAL_MANAGER_SET_PITCHYAW"]
-        assert (m.pitch, m.yaw) == pytest.approx((-0.8, 0.25))
-        assert m.flags == YAW_IN_VEHICLE_FRAME and m.target_system == 1
-        assert math.isnan(m.pitch_rate) and math.isnan(m.yaw_rate)
-        assert link.status.counters["gimbal_commands"] == 1
-        assert link.status.counters["gimbal_commands_refused"] == 1
-    finally:
-        link.close()
-        peer.close()
+def test_the_link_points_the_gimbal_in_the_vehicle_frame_over_udp(link_and_peer):
+    link, peer = link_and_peer
+    assert not link.point_gimbal(float("nan"), 0.0)
+    assert link.point_gimbal(-0.8, 0.25)
+    m = until(lambda: peer.last.get("GIMBAL_MANAGER_SET_PITCHYAW"))
+    assert (m.pitch, m.yaw) == pytest.approx((-0.8, 0.25))
+    assert m.flags == YAW_IN_VEHICLE_FRAME and m.target_system == 1
+    assert math.isnan(m.pitch_rate) and math.isnan(m.yaw_rate)
+    assert link.status.counters["gimbal_commands"] == 1
+    assert link.status.counters["gimbal_commands_refused"] == 1

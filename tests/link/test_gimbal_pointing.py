@@ -5,19 +5,16 @@ aimed at the estimate's mean and inside the gimbal's limits."""
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
 
 from camera.geometry import CameraModel, Pose
-from companion.link.mavlink_link import AutopilotLink
 from companion.link.pose_history import PoseHistory
-from companion.live.gimbal_pointing import LookAtPointing, aim_point
+from companion.live.gimbal_pointing import ATTITUDE_STATUS_HZ, LookAtPointing, aim_point
 from companion.pipeline.gimbal_pose import camera_pose
 from companion.tracking.particles import ParticleSet
-from tests.link.fake_autopilot import FakeAutopilot, mavlink
-from tests.sitl.conftest import free_port
+from tests.link.conftest import until
 
 GIMBAL = {"pitch_min_deg": -90.0, "pitch_max_deg": 0.0, "yaw_min_deg": -90.0, "yaw_max_deg": 90.0}
 
@@ -42,49 +39,32 @@ def test_a_frame_takes_the_gimbal_attitude_of_its_exposure_or_is_not_placed():
     assert bearing == pytest.approx(0.5 + 0.3, abs=1e-6)
 
 
-def test_look_at_is_sent_only_while_engaged_at_its_rate_and_inside_the_limits():
-    port = free_port()
-    link = AutopilotLink(f"udpin:127.0.0.1:{port}")
-    peer = FakeAutopilot(port, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 15)
-    try:
-        link.open(wait_s=10.0)
-        deadline = time.monotonic() + 5.0
-        while link.poses.latest_time() is None and time.monotonic() < deadline:
-            time.sleep(0.02)
-        t = link.poses.latest_time()
-        sample = link.poses.sample(t)
-        uav, heading = sample.pose.position_ned, sample.pose.yaw
-        # the estimate 150 m ahead and 150 m left of the nose, on the ground
-        ahead = np.array([math.cos(heading), math.sin(heading)])
-        left = np.array([math.sin(heading), -math.cos(heading)])
-        mean = uav[:2] + 150.0 * ahead + 150.0 * left
-        cloud = lambda centre: lambda: ParticleSet.equally_weighted(centre + np.zeros((50, 2)))  # noqa: E731
-        pointing = LookAtPointing(link, _camera(), rate_dps=500.0, hz=5.0)
-        pointing.start()
-        assert not pointing.step(t, False, cloud(mean))  # advisory: nothing
-        assert pointing.step(t, True, cloud(mean))
-        assert not pointing.step(t + 0.1, True, cloud(mean))  # not due yet (5 Hz)
-        deadline = time.monotonic() + 5.0
-        while "GIMBAL_MANAGER_SET_PITCHYAW" not in peer.last and time.monotonic() < deadline:
-            time.sleep(0.02)
-        m = peer.last["GIMBAL_MANAGER_SET_PITCHYAW"]
-        horizontal = 150.0 * math.sqrt(2.0)
-        assert m.pitch == pytest.approx(-math.atan2(-uav[2], horizontal), abs=0.02)
-        assert m.yaw == pytest.approx(-math.pi / 4, abs=0.02)  # 45 deg left
-        assert peer.received.count("GIMBAL_MANAGER_SET_PITCHYAW") == 1
-        assert "COMMAND_LONG" in peer.received  # information and the attitude stream asked
-        # a target behind: yaw clamped to the gimbal's 90 deg stop
-        behind = uav[:2] - 200.0 * ahead + 10.0 * left
-        assert pointing.step(t + 0.3, True, cloud(behind))
-        deadline = time.monotonic() + 5.0
-        while (
-            peer.received.count("GIMBAL_MANAGER_SET_PITCHYAW") < 2 and time.monotonic() < deadline
-        ):
-            time.sleep(0.02)
-        assert peer.last["GIMBAL_MANAGER_SET_PITCHYAW"].yaw == pytest.approx(-math.pi / 2)
-    finally:
-        link.close()
-        peer.close()
+def test_look_at_is_sent_only_while_engaged_at_its_rate_and_inside_the_limits(link_and_peer):
+    link, peer = link_and_peer
+    t = until(link.poses.latest_time)
+    sample = link.poses.sample(t)
+    uav, heading = sample.pose.position_ned, sample.pose.yaw
+    # the estimate 150 m ahead and 150 m left of the nose, on the ground
+    ahead = np.array([math.cos(heading), math.sin(heading)])
+    left = np.array([math.sin(heading), -math.cos(heading)])
+    mean = uav[:2] + 150.0 * ahead + 150.0 * left
+    cloud = lambda centre: lambda: ParticleSet.equally_weighted(centre + np.zeros((50, 2)))  # noqa: E731
+    link.request_gimbal(ATTITUDE_STATUS_HZ)
+    pointing = LookAtPointing(link, _camera(), rate_dps=500.0, hz=5.0)
+    assert not pointing.step(t, False, cloud(mean))  # advisory: nothing
+    assert pointing.step(t, True, cloud(mean))
+    assert not pointing.step(t + 0.1, True, cloud(mean))  # not due yet (5 Hz)
+    m = until(lambda: peer.last.get("GIMBAL_MANAGER_SET_PITCHYAW"))
+    horizontal = 150.0 * math.sqrt(2.0)
+    assert m.pitch == pytest.approx(-math.atan2(-uav[2], horizontal), abs=0.02)
+    assert m.yaw == pytest.approx(-math.pi / 4, abs=0.02)  # 45 deg left
+    assert peer.received.count("GIMBAL_MANAGER_SET_PITCHYAW") == 1
+    assert "COMMAND_LONG" in peer.received  # information and the attitude stream asked
+    # a target behind: yaw clamped to the gimbal's 90 deg stop
+    behind = uav[:2] - 200.0 * ahead + 10.0 * left
+    assert pointing.step(t + 0.3, True, cloud(behind))
+    until(lambda: peer.received.count("GIMBAL_MANAGER_SET_PITCHYAW") >= 2)
+    assert peer.last["GIMBAL_MANAGER_SET_PITCHYAW"].yaw == pytest.approx(-math.pi / 2)
 
 
 def test_look_at_aims_at_the_mass_within_reach_and_else_at_the_whole_cloud():
