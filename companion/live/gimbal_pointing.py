@@ -3,13 +3,7 @@ gimbal attitude the autopilot reported for its exposure time (GIMBAL_DEVICE_ATTI
 the link's pose history), and while engaged the gimbal is pointed at the estimate
 (``[companion] gimbal_policy = "look-at"``), rate limited. Advisory mode commands no gimbal.
 
-Look-at aims at the weighted mean of the particles within reach of the camera, which is the
-estimate's mean once the target is tracked; during a search the mean of a spread cloud is often
-empty ground (the middle of a ring of roads), while the mass within reach is where a look can
-find the target. The reach is where the slant range is the middle of the tracker's detection
-range (``[tracker] detection_full_range_m`` .. ``detection_zero_range_m``: the classifier finds a
-car at 150 m and rarely past 250 m with the demo's camera), or ``REACH_ALT`` altitudes without
-one."""
+Where it aims is ``companion.planning.aim``: the particle mass within the camera's reach."""
 
 from __future__ import annotations
 
@@ -19,31 +13,11 @@ import math
 import numpy as np
 
 from camera.geometry import CameraModel
-from companion.link.gimbal import GimbalLimits, RateLimitedPointing, look_at
+from camera.pointing import GimbalLimits, RateLimitedPointing, look_at
+from companion.planning.aim import aim_point, reach_m
 
 log = logging.getLogger(__name__)
 ATTITUDE_STATUS_HZ = 20.0  # asked of the autopilot: frames interpolate between reports
-REACH_ALT = 2.0  # without a detection range: particles within this many altitudes count
-MIN_MASS = 0.01  # ... when they hold at least this share of the weight, else the whole cloud
-
-
-def reach_m(altitude_m: float, detection_range_m: tuple[float, float] | None) -> float:
-    """How far from the point below the aircraft look-at considers the particles (m)."""
-    alt = max(altitude_m, 1.0)
-    if detection_range_m is None:
-        return REACH_ALT * alt
-    slant = 0.5 * (detection_range_m[0] + detection_range_m[1])
-    return math.sqrt(max(slant * slant - alt * alt, 0.0))
-
-
-def aim_point(positions: np.ndarray, weights: np.ndarray, uav_ne: np.ndarray, reach_m: float):
-    """Where look-at points (north, east): the weighted mean of the particles within ``reach_m``
-    of ``uav_ne``, or of all of them when those hold under ``MIN_MASS`` of the weight."""
-    near = np.sum((positions - uav_ne) ** 2, axis=1) <= reach_m * reach_m
-    w = weights * near
-    if w.sum() < MIN_MASS * weights.sum():
-        w = weights
-    return (w @ positions) / w.sum()
 
 
 class LookAtPointing:

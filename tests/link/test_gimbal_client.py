@@ -9,14 +9,12 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mav
 
+from camera.pointing import GimbalLimits, RateLimitedPointing, look_at
 from companion.link.gimbal import (
     YAW_IN_EARTH_FRAME,
     YAW_IN_VEHICLE_FRAME,
     YAW_LOCK,
-    GimbalLimits,
-    RateLimitedPointing,
     attitude_in_vehicle_frame,
-    look_at,
     quaternion_to_euler,
 )
 from companion.link.profiles import quaternion_from_euler as euler_to_quaternion

@@ -11,8 +11,9 @@ import pytest
 
 from camera.geometry import CameraModel, Pose
 from companion.link.pose_history import PoseHistory
-from companion.live.gimbal_pointing import ATTITUDE_STATUS_HZ, LookAtPointing, aim_point
+from companion.live.gimbal_pointing import ATTITUDE_STATUS_HZ, LookAtPointing
 from companion.pipeline.gimbal_pose import camera_pose
+from companion.planning.aim import aim_point
 from companion.tracking.particles import ParticleSet
 from tests.link.conftest import until
 

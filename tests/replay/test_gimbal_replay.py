@@ -24,8 +24,9 @@ os.environ.setdefault("MAVLINK20", "1")  # the gimbal's messages are MAVLink 2 o
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from camera.pointing import look_at
 from companion.cli import main
-from companion.link.gimbal import look_at, send_pitchyaw
+from companion.link.gimbal import send_pitchyaw
 from tests.sitl.conftest import ROOT, SitlProcess, free_port
 
 from .dataflash import tlog_to_dataflash
