@@ -15,6 +15,7 @@ from typing import Any
 
 from camera.gimbal import wrap_pi
 from camera.pointing import GimbalLimits
+from infotrack.quaternion import euler_from_quaternion
 
 YAW_LOCK = 16  # GIMBAL_MANAGER_FLAGS_YAW_LOCK = GIMBAL_DEVICE_FLAGS_YAW_LOCK
 YAW_IN_VEHICLE_FRAME = 32
@@ -22,16 +23,13 @@ YAW_IN_EARTH_FRAME = 64
 
 
 def quaternion_to_euler(q: Any) -> tuple[float, float, float]:
-    """Roll, pitch, yaw (ZYX, radians) of a unit quaternion (w, x, y, z) as MAVLink sends it."""
+    """Roll, pitch, yaw (ZYX, radians) of a rotation quaternion (w, x, y, z) as MAVLink sends it,
+    normalised first; ValueError for one that is no rotation (zero, non-finite)."""
     w, x, y, z = (float(v) for v in q)
     n = math.sqrt(w * w + x * x + y * y + z * z)
     if not (math.isfinite(n) and n > 1e-6):
         raise ValueError(f"not a rotation quaternion: {tuple(q)}")
-    w, x, y, z = w / n, x / n, y / n, z / n
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-    return roll, pitch, yaw
+    return euler_from_quaternion((w / n, x / n, y / n, z / n))
 
 
 def yaw_is_earth_frame(flags: int) -> bool:

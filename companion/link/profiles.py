@@ -20,6 +20,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from infotrack.quaternion import quaternion_from_euler
+
 ROLL_ONLY_MASK_ARDUPLANE = 0x02 | 0x04 | 0x40 | 0x80
 ATTITUDE_AND_THRUST_MASK_PX4 = 0x01 | 0x02 | 0x04
 
@@ -36,19 +38,6 @@ ARDUPLANE_MODES = {
     "GUIDED": 15,
 }
 PX4_MAIN_AUTO, PX4_MAIN_OFFBOARD, PX4_SUB_LOITER = 4, 6, 3
-
-
-def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> list[float]:
-    """(w, x, y, z) of a ZYX Euler rotation, as MAVLink's attitude quaternions."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return [
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ]
 
 
 @dataclass(frozen=True)

@@ -7,10 +7,10 @@ SET_ATTITUDE_TARGET type_mask, and the quaternion <-> Euler conversions MAVLink 
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 from flightsim.mavlink.common import mavlink
+from infotrack.quaternion import euler_from_quaternion
 
 # ArduPlane custom modes this endpoint names (the autopilot decides which it supports).
 MODE_NAMES: dict[int, str] = {
@@ -38,28 +38,6 @@ _TM_ROLL_RATE = 0x01
 _TM_PITCH_RATE = 0x02
 _TM_THROTTLE = 0x40
 _TM_ATTITUDE = 0x80
-
-
-def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, ...]:
-    """ZYX Euler (rad) -> quaternion (w, x, y, z), MAVLink order."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    )
-
-
-def euler_from_quaternion(q: Sequence[float]) -> tuple[float, float, float]:
-    """Quaternion (w, x, y, z) -> ZYX Euler (roll, pitch, yaw) in radians."""
-    w, x, y, z = (float(v) for v in q)
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
 
 
 def read_attitude_target(type_mask: int, q: Sequence[float], thrust: float) -> dict[str, float]:

@@ -26,8 +26,8 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 from flightsim.gimbal import MODE_NEUTRAL, MODE_RETRACT, SimGimbal
-from flightsim.mavlink.ardupilot import euler_from_quaternion, quaternion_from_euler
 from flightsim.mavlink.common import mavlink
+from infotrack.quaternion import euler_from_quaternion, quaternion_from_euler
 
 DEVICE_ID = 1  # gimbal_device_id of the one gimbal (ArduPilot: instance 0 + 1)
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED

@@ -15,9 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from flightsim.mavlink.ardupilot import FIRMWARE_VERSION, arduplane_base_mode, quaternion_from_euler
+from flightsim.mavlink.ardupilot import FIRMWARE_VERSION, arduplane_base_mode
 from flightsim.mavlink.common import SimLike, mavlink
 from infotrack.geodesy import Home, ned_to_geodetic
+from infotrack.quaternion import quaternion_from_euler
 
 
 class Telemetry:

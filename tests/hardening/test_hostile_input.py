@@ -186,7 +186,7 @@ def test_absurd_setpoints_are_counted_never_flown(sim_endpoint) -> None:
     ep.service()
     assert ep.stats.attitude_targets_invalid - invalid0 == len(bad_q)
     assert sim.autopilot.targets_accepted == accepted0  # NaN thrust rejected by the autopilot
-    from flightsim.mavlink.ardupilot import quaternion_from_euler
+    from infotrack.quaternion import quaternion_from_euler
 
     q = quaternion_from_euler(math.radians(-20), 0, 0)
     msg = mavlink.MAVLink_set_attitude_target_message(0, 1, 1, 0xC6, q, 0, 0, 0, 0.5)

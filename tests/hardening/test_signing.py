@@ -13,9 +13,9 @@ import time
 import numpy as np
 import pytest
 
-from flightsim.mavlink.ardupilot import quaternion_from_euler
 from infotrack.config import UserError
 from infotrack.mavlink.signing import RateLimitedWarning, load_signing_key
+from infotrack.quaternion import quaternion_from_euler
 from tests.sitl.conftest import command_long, free_port, mavlink, mavutil, recv
 
 ROLL_ONLY_MASK = 0xC6

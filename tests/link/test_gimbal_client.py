@@ -17,7 +17,7 @@ from companion.link.gimbal import (
     attitude_in_vehicle_frame,
     quaternion_to_euler,
 )
-from companion.link.profiles import quaternion_from_euler as euler_to_quaternion
+from infotrack.quaternion import quaternion_from_euler as euler_to_quaternion
 from tests.link.conftest import until
 
 

@@ -12,8 +12,8 @@ from companion.link.profiles import (
     PX4,
     ROLL_ONLY_MASK_ARDUPLANE,
     profile_for,
-    quaternion_from_euler,
 )
+from infotrack.quaternion import euler_from_quaternion
 
 
 def test_pose_interpolated_at_frame_time():
@@ -134,19 +134,6 @@ def test_clock_map_prefers_lowest_round_trip():
     assert c.to_local(c.to_boot(5.0)) == pytest.approx(5.0)
 
 
-def _euler_from_q(q):
-    w, x, y, z = q
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = math.asin(2 * (w * y - z * x))
-    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
-
-
-def test_quaternion_round_trip():
-    r, p, y = _euler_from_q(quaternion_from_euler(0.3, -0.1, 2.0))
-    assert (r, p, y) == pytest.approx((0.3, -0.1, 2.0))
-
-
 def test_arduplane_roll_only_mask_reads_roll_only():
     sp = ARDUPILOT.setpoint(math.radians(20))
     assert sp.type_mask == ROLL_ONLY_MASK_ARDUPLANE
@@ -157,7 +144,7 @@ def test_arduplane_roll_only_mask_reads_roll_only():
     assert not (attitude_mask & 0b10000010) and attitude_mask != 0b10000000
     assert not (attitude_mask & 0b10000100)
     assert not (inverted & 0b01000000)  # throttle ignored
-    assert _euler_from_q(sp.q)[0] == pytest.approx(math.radians(20))
+    assert euler_from_quaternion(sp.q)[0] == pytest.approx(math.radians(20))
     with pytest.raises(ValueError):
         ARDUPILOT.setpoint(float("nan"))
 

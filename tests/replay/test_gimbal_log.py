@@ -16,9 +16,9 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from companion.link.gimbal import YAW_IN_EARTH_FRAME, YAW_IN_VEHICLE_FRAME
-from companion.link.profiles import quaternion_from_euler as euler_to_quaternion
 from companion.replay.inputs import Series, TelemetryLog, read_frames_csv, read_telemetry
 from infotrack.geodesy import Home
+from infotrack.quaternion import quaternion_from_euler as euler_to_quaternion
 
 from .dataflash import DataFlashWriter
 

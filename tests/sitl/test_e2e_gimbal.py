@@ -21,9 +21,9 @@ import pytest
 
 from camera.geometry import Pose
 from camera.gimbal import GimbalAttitude
-from flightsim.mavlink.ardupilot import euler_from_quaternion
 from flightsim.scenario import load_scenario
 from infotrack.frame_wire import read_frame
+from infotrack.quaternion import euler_from_quaternion
 
 from .conftest import command_long, free_port, mavlink, mavutil, recv
 

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flightsim.mavlink.ardupilot import quaternion_from_euler
+from infotrack.quaternion import quaternion_from_euler
 
 from .conftest import command_long, free_port, mavlink, mavutil, recv
 

@@ -6,32 +6,17 @@ import hashlib
 import math
 
 import pytest
-from hypothesis import given
 from hypothesis import strategies as st
 
-from flightsim.mavlink.ardupilot import (
-    arduplane_base_mode,
-    euler_from_quaternion,
-    quaternion_from_euler,
-    read_attitude_target,
-)
+from flightsim.mavlink.ardupilot import arduplane_base_mode, read_attitude_target
 from flightsim.mavlink.common import mavlink
 from flightsim.mavlink.endpoint import parse_link_url
 from flightsim.mavlink.streams import Link
 from infotrack.config import UserError
 from infotrack.mavlink.signing import load_signing_key
+from infotrack.quaternion import quaternion_from_euler
 
 angles = st.floats(-1.4, 1.4)
-
-
-@given(angles, angles, st.floats(-3.1, 3.1))
-def test_quaternion_round_trip(roll: float, pitch: float, yaw: float) -> None:
-    q = quaternion_from_euler(roll, pitch, yaw)
-    assert math.isclose(sum(v * v for v in q), 1.0, rel_tol=1e-9)
-    r, p, y = euler_from_quaternion(q)
-    assert r == pytest.approx(roll, abs=1e-9)
-    assert p == pytest.approx(pitch, abs=1e-9)
-    assert math.remainder(y - yaw, 2 * math.pi) == pytest.approx(0.0, abs=1e-9)
 
 
 def test_type_mask_read_as_arduplane() -> None:
