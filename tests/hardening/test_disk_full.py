@@ -20,6 +20,7 @@ import pytest
 from tests.sitl.conftest import (
     ROOT,
     CompanionProcess,
+    companion_args,
     free_port,
     setpoint_sim_times,
     sim_for_companion,
@@ -83,8 +84,8 @@ def test_disk_full_during_companion_run(sitl, tmp_path):
 
 def _run_and_fill(sitl, tmp_path: Path, disk: Path) -> None:
     mav_port, video_port = free_port(), free_port(socket.SOCK_STREAM)
-    args = ["--connect", f"udpin:127.0.0.1:{mav_port}", "--video", f"sim://127.0.0.1:{video_port}"]
-    args += ["--config", str(SCENARIO), "--engage", "--duration", str(SIM_S)]  # overlay on
+    source = f"sim://127.0.0.1:{video_port}"
+    args = companion_args(mav_port, source, SCENARIO, SIM_S, overlay=True)  # the overlay fills too
     comp = CompanionProcess(args, disk / "run", log_path=tmp_path / "companion.log")  # off the disk
     filled_at = None
     try:

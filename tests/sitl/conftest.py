@@ -178,6 +178,25 @@ def sim_for_companion(
     return sim
 
 
+def companion_args(
+    mav_port: int,
+    video: str,
+    scenario: Path,
+    duration_s: float | None = None,
+    *,
+    engage: bool = True,
+    overlay: bool = False,
+) -> list[str]:
+    """`companion run`'s arguments for a flight test: MAVLink in on ``mav_port`` (the simulator
+    sends to it), frames from ``video`` (a source URL: sim://..., rtp://...), ``scenario``'s
+    config, ``duration_s`` of flight (None: until stopped); engaged and without the overlay
+    recording unless told."""
+    args = ["--connect", f"udpin:127.0.0.1:{mav_port}", "--video", video, "--config", str(scenario)]
+    args += ["--duration", str(duration_s)] if duration_s is not None else []
+    args += ["--engage"] if engage else []
+    return args + ([] if overlay else ["--no-overlay"])
+
+
 def recv(conn, kind: str | list[str], timeout_s: float = 10.0, cond=None):
     """The next message of a type (and condition) within a bounded wall time, else fail."""
     kinds = [kind] if isinstance(kind, str) else kind

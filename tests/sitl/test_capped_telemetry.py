@@ -18,6 +18,7 @@ from pymavlink import mavutil
 from tests.sitl.conftest import (
     ROOT,
     CompanionProcess,
+    companion_args,
     errors_after_acquisition,
     free_port,
     setpoint_sim_times,
@@ -73,8 +74,7 @@ def _reengage_after_link_loss(comp: CompanionProcess, timeout_s: float) -> int:
 @pytest.mark.e2e
 def test_companion_adapts_to_telemetry_held_at_10_hz(sitl, tmp_path):
     mav_port, video_port = free_port(), free_port(socket.SOCK_STREAM)
-    args = ["--connect", f"udpin:127.0.0.1:{mav_port}", "--video", f"sim://127.0.0.1:{video_port}"]
-    args += ["--config", str(SCENARIO), "--engage", "--duration", str(SIM_S), "--no-overlay"]
+    args = companion_args(mav_port, f"sim://127.0.0.1:{video_port}", SCENARIO, SIM_S)
     comp = CompanionProcess(args, tmp_path / "companion")
     try:
         # the sim outlives the companion; stopped by PID below
@@ -117,8 +117,7 @@ def test_slow_telemetry_sizes_the_pose_gap_and_keeps_the_setpoint_rate(sitl, tmp
     silence (the link would be lost between every two samples unless that is sized to the
     packet spacing); and setpoints at 10 Hz of the autopilot's clock, not the telemetry's 1.5."""
     mav_port, video_port = free_port(), free_port(socket.SOCK_STREAM)
-    args = ["--connect", f"udpin:127.0.0.1:{mav_port}", "--video", f"sim://127.0.0.1:{video_port}"]
-    args += ["--config", str(SCENARIO), "--engage", "--duration", "30", "--no-overlay"]
+    args = companion_args(mav_port, f"sim://127.0.0.1:{video_port}", SCENARIO, 30)
     comp = CompanionProcess(args, tmp_path / "companion")
     try:
         sim = sim_for_companion(

@@ -11,16 +11,16 @@ import socket
 
 import pytest
 
-from tests.sitl.conftest import ROOT, CompanionProcess, free_port, sim_for_companion
+from tests.sitl.conftest import ROOT, CompanionProcess, companion_args, free_port, sim_for_companion
 
 SCENARIO = ROOT / "tests" / "data" / "e2e_gimbal.toml"
 
 
 def _fly(sitl, tmp_path, engage: bool, duration_s: float) -> tuple[dict, dict, list[dict]]:
     mav_port, video_port = free_port(), free_port(socket.SOCK_STREAM)
-    args = ["--connect", f"udpin:127.0.0.1:{mav_port}", "--video", f"sim://127.0.0.1:{video_port}"]
-    args += ["--config", str(SCENARIO), "--duration", str(duration_s), "--no-overlay"]
-    args += ["--engage"] if engage else []
+    args = companion_args(
+        mav_port, f"sim://127.0.0.1:{video_port}", SCENARIO, duration_s, engage=engage
+    )
     comp = CompanionProcess(args, tmp_path / "companion")
     try:
         video = ["--video-port", str(video_port)]

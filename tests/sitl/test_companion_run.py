@@ -14,6 +14,7 @@ import pytest
 from tests.sitl.conftest import (
     ROOT,
     CompanionProcess,
+    companion_args,
     errors_after_acquisition,
     free_port,
     sim_for_companion,
@@ -44,8 +45,7 @@ def test_companion_acquires_and_tracks(sitl, tmp_path):
     # the companion starts first and waits for the sim's heartbeat, and the sim's clock holds
     # until the companion speaks: the filter's prior then holds the car, however slowly the
     # companion starts (the car drove out of it when the sim's clock ran while it started)
-    args = ["--connect", f"udpin:127.0.0.1:{mav_port}", "--video", f"sim://127.0.0.1:{video_port}"]
-    args += ["--config", str(SCENARIO), "--engage", "--duration", "65", "--no-overlay"]
+    args = companion_args(mav_port, f"sim://127.0.0.1:{video_port}", SCENARIO, 65)
     comp = CompanionProcess(args, tmp_path / "companion")
     out = comp.out
     try:

@@ -12,7 +12,7 @@ import time
 import pytest
 
 from infotrack.rtp_video import RTP_CLOCK_HZ
-from tests.sitl.conftest import ROOT, CompanionProcess, free_port, sim_for_companion
+from tests.sitl.conftest import ROOT, CompanionProcess, companion_args, free_port, sim_for_companion
 from tests.video.conftest import UdpRelay, rtp_timestamp
 
 pytest.importorskip("av")
@@ -54,8 +54,7 @@ def test_five_seconds_of_lost_stream_are_counted_and_tracking_resumes(sitl, tmp_
         return False
 
     relay = UdpRelay(comp_port, lambda pkt: None if lose(pkt) else 0.0)
-    args = ["--connect", f"udpin:127.0.0.1:{mav_port}", "--video", f"rtp://127.0.0.1:{comp_port}"]
-    args += ["--config", str(SCENARIO), "--engage", "--no-overlay"]
+    args = companion_args(mav_port, f"rtp://127.0.0.1:{comp_port}", SCENARIO)
     comp = CompanionProcess(args, tmp_path / "companion")
     steps = comp.out / "steps.jsonl"
     try:

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from companion.web.headless import HeadlessChromium, find_browser
-from tests.sitl.conftest import ROOT, CompanionProcess, free_port, sim_for_companion
+from tests.sitl.conftest import ROOT, CompanionProcess, companion_args, free_port, sim_for_companion
 
 SCENARIO = ROOT / "tests" / "data" / "e2e_track.toml"
 URL_LINE = re.compile(r"web view at (http://127\.0\.0\.1:\d+/)")
@@ -46,8 +46,7 @@ def start_companion(
     tmp_path: Path, mav_port: int, video_port: int, truth: Path
 ) -> CompanionProcess:
     """`companion run --web 127.0.0.1:0` (its URL is printed in its log) on the e2e scenario."""
-    args = ["--connect", f"udpin:127.0.0.1:{mav_port}", "--video", f"sim://127.0.0.1:{video_port}"]
-    args += ["--config", str(SCENARIO), "--duration", "60", "--no-overlay"]
+    args = companion_args(mav_port, f"sim://127.0.0.1:{video_port}", SCENARIO, 60, engage=False)
     args += ["--web", "127.0.0.1:0", "--web-truth", str(truth)]
     return CompanionProcess(args, tmp_path / "companion")
 
