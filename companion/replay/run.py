@@ -133,7 +133,7 @@ class Replay:
             return start_rate_times(a.video_start, fps, a.offset)
         frames = a.frames
         if frames is None:
-            beside = Path(a.video).with_name("frames.csv")
+            beside = self.video.beside("frames.csv")
             if not beside.is_file():
                 raise UserError(
                     f"--video {a.video}: no frames.csv beside it; give --frames FILE or "
@@ -530,7 +530,9 @@ def add_parser(sub) -> None:
             "figure10.png and overlay.mp4 to --out."
         ),
     )
-    p.add_argument("--video", required=True, help="video file (anything OpenCV reads)")
+    p.add_argument(
+        "--video", required=True, help="video file (anything OpenCV reads) or a directory of images"
+    )
     p.add_argument(
         "--telemetry",
         required=True,

@@ -471,3 +471,39 @@ def test_progress_line_only_on_a_terminal() -> None:
     assert "replay: frame 150/300" in tty.getvalue() and "50.0%" in tty.getvalue()
     assert "6.0x real time" in tty.getvalue()
     assert pipe.getvalue() == ""
+
+
+def test_a_directory_of_images_replays_as_the_video_they_came_from(
+    dataset, work: Path, tmp_path: Path, capsys
+) -> None:
+    """--video DIR: the images in name order, frames.csv inside it by default; the video's own
+    frames saved losslessly give the video's steps exactly."""
+    import cv2
+
+    rows = lines_of(dataset.frames)[:60]
+    frames = tmp_path / "frames60.csv"
+    frames.write_text("seq,time_us\n" + "\n".join(rows) + "\n")
+    stills = tmp_path / "stills"
+    stills.mkdir()
+    cap = cv2.VideoCapture(str(dataset.video))
+    for i in range(len(rows)):
+        ok, image = cap.read()
+        assert ok
+        cv2.imwrite(str(stills / f"{i:06d}.png"), image)
+    cap.release()
+    (stills / "frames.csv").write_text(frames.read_text())
+    rc, from_video = replay(dataset, tmp_path / "v", frames=frames)
+    assert rc == 0
+    rc, from_dir = replay(dataset, tmp_path / "d", video=stills, frames=None)
+    assert rc == 0 and from_dir["frames_processed"] == from_video["frames_processed"] == 60
+    steps = [read_jsonl(out / "steps.jsonl") for out in (tmp_path / "v", tmp_path / "d")]
+    est = [
+        [(r["time_s"], r["estimate"]["mean_ne"]) for r in s if r.get("kind") == "frame"]
+        for s in steps
+    ]
+    assert est[0] == est[1] and len(est[0]) == 60
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    rc, _ = replay(dataset, tmp_path / "e", video=empty, frames=frames)
+    assert rc == 2
+    assert "no images" in one_line_error(capsys)
