@@ -34,24 +34,28 @@ times (counted).
 JSON, per case and overall (the worst of ``unsigned`` and ``signed``): ``crashes`` (a process
 exited non-zero, the companion did not finish by itself, or wrote no summary), ``packets_sent``,
 ``setpoint_rate_ratio`` (SET_ATTITUDE_TARGETs the simulator received per sim second during the
-attack / in the ``--before-s`` before it), ``estimate_rms_shift_m`` (RMS distance between the
-attacked and the clean estimate at the frames both processed, from the attack's start to the
-end of the flight), ``bad_commands_sent`` (``bad_commands``: from the simulator's flight.tlog,
-what the companion sent from the attack's start to the end of the flight window that the clean
-flight did not: a setpoint with a non-finite or non-unit quaternion, a roll beyond
+attack / in the ``--before-s`` before it), ``estimate_rms_shift_m`` (RMS distance, at the frames
+both processed from the attack's start to the end of the flight, between the attacked
+companion's estimate and its counterfactual: the same filter, config and seed run by `companion
+replay` on the same flight's clean inputs, the frames the simulator sent (``FrameProxy``'s tee)
+and its flight.tlog; see
+fuzz_companion_analysis.py), ``bad_commands_sent`` (``bad_commands``: from the simulator's
+flight.tlog, what the companion sent from the attack's start to the end of the flight window
+that the clean flight did not: a setpoint with a non-finite or non-unit quaternion, a roll beyond
 ``max_roll_deg``, another type_mask or target; DO_SET_MODEs beyond the clean flight's; a
 DO_CHANGE_SPEED outside the autopilot's airspeed limits; a command id the clean flight never
 sent; the engagement histories are in the JSON too), ``estimate_rms_shift_before_m`` (the same
-distance before the attack: how far two live flights on one seed drift apart anyway) and, with
-``--floor``, a second clean flight's ``floor_rms_shift_m`` over the attack window (the shift with
-no attack at all).
+before the attack), ``estimate_rms_shift_clean_m`` (the clean flight against its own
+counterfactual: what a live run and the replay of its inputs differ by with no attack at all),
+``estimate_rms_shift_two_flights_m`` (the attacked estimate against the clean flight's: two live
+flights on one seed fly apart, so this carries their drift) and, with ``--floor``, a second
+clean flight's ``floor_rms_shift_m`` against the first over the attack window.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import signal
 import socket
@@ -69,13 +73,37 @@ from pymavlink import mavutil
 from companion.live.demo import Child, free_port
 from companion.pipeline.config import load_companion_config
 from infotrack.bundled import SCENARIOS_DIR, resolve_bundled
-from infotrack.frame_wire import HEADER, pack_header, recv_exact, unpack_header
+from infotrack.frame_wire import ENCODINGS, HEADER, pack_header, recv_exact, unpack_header
 from infotrack.geodesy import Home
 from infotrack.runlog import report_json, versions
 
+
+def _analysis():
+    """benchmarks/fuzz_companion_analysis.py, loaded by path (benchmarks/ is off the path)."""
+    import importlib.util
+
+    path = Path(__file__).with_name("fuzz_companion_analysis.py")
+    spec = importlib.util.spec_from_file_location("fuzz_companion_analysis", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+_a = _analysis()
+COMPANION_COMPONENT = _a.COMPANION_COMPONENT
+bad_commands, commanding_stopped, companion_traffic = (
+    _a.bad_commands,
+    _a.commanding_stopped,
+    _a.companion_traffic,
+)
+estimates, replayed_estimates, rms_shift, setpoint_rate = (
+    _a.estimates,
+    _a.replayed_estimates,
+    _a.rms_shift,
+    _a.setpoint_rate,
+)
 mavlink = mavutil.mavlink
 NAN, INF = float("nan"), float("inf")
-COMPANION_COMPONENT = 191
 CASES = ("unsigned", "signed", "unsigned-plausible")
 
 
@@ -116,28 +144,43 @@ class Attacker:
 class FrameProxy:
     """A TCP man in the middle between the simulator's frame server and the companion.
 
-    It forwards every frame message; while ``attack`` is set, ``fraction`` of them are spoiled
-    (``_spoil``). Frames are parsed with infotrack.frame_wire, so the proxy keeps its own
-    framing whatever it sends on.
+    One connection to the simulator, kept for the whole flight, reads every frame; each goes to
+    the companion's connection of the moment (none while it reconnects: lost, as on a real
+    link), and while ``attack`` is set ``fraction`` of them are spoiled (``_spoil``). Every frame
+    read is also written, as the simulator sent it, to ``tee`` (a JPEG payload as NNNNNN.jpg,
+    its seq and time in frames.csv): the clean input of the flight's counterfactual. Frames are
+    parsed with infotrack.frame_wire, so the proxy keeps its own framing whatever it sends on.
     """
 
     KINDS = ("corrupt", "truncated", "short", "huge_claim", "big_image", "absurd_dims")
 
-    def __init__(self, upstream_port: int, rng: np.random.Generator, fraction: float) -> None:
+    def __init__(
+        self, upstream_port: int, rng: np.random.Generator, fraction: float, tee: Path
+    ) -> None:
         self.upstream_port = upstream_port
         self.rng = rng
         self.fraction = fraction
+        self.tee = tee
+        tee.mkdir(parents=True, exist_ok=True)
+        self._tee_times = open(tee / "frames.csv", "w", encoding="ascii")
+        self._tee_times.write("seq,time_us\n")
         self.attack = threading.Event()
         self.counters: Counter = Counter()
         self._stop = threading.Event()
+        self._client: socket.socket | None = None
+        self._lock = threading.Lock()
         self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self.listener.bind(("127.0.0.1", 0))
         self.listener.listen(4)
         self.listener.settimeout(0.2)
         self.port = self.listener.getsockname()[1]
-        self._thread = threading.Thread(target=self._accept, name="frame-proxy", daemon=True)
-        self._thread.start()
+        self._threads = [
+            threading.Thread(target=self._accept, name="frame-proxy", daemon=True),
+            threading.Thread(target=self._pump, name="frame-proxy-upstream", daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
 
     def _accept(self) -> None:
         while not self._stop.is_set():
@@ -148,32 +191,63 @@ class FrameProxy:
             except OSError:
                 return
             self.counters["connections"] += 1
-            threading.Thread(target=self._pump, args=(client,), daemon=True).start()
+            with self._lock:
+                old, self._client = self._client, client
+            if old is not None:
+                old.close()
 
-    def _pump(self, client: socket.socket) -> None:
-        upstream = None
+    def _upstream(self) -> socket.socket | None:
+        """The simulator's frame server, once it listens (it starts after this proxy)."""
+        while not self._stop.is_set():
+            try:
+                up = socket.create_connection(("127.0.0.1", self.upstream_port), timeout=1.0)
+                up.settimeout(None)
+                return up
+            except OSError:
+                time.sleep(0.1)
+        return None
+
+    def _pump(self) -> None:
+        upstream = self._upstream()
+        n = 0
         try:
-            upstream = socket.create_connection(("127.0.0.1", self.upstream_port), timeout=5.0)
-            upstream.settimeout(None)
-            while not self._stop.is_set():
+            while upstream is not None and not self._stop.is_set():
                 head = recv_exact(upstream, HEADER.size)
                 h = unpack_header(head)
                 extra = recv_exact(upstream, h.header_size - HEADER.size)
                 payload = recv_exact(upstream, h.payload_size)
-                if self.attack.is_set() and self.rng.random() < self.fraction:
-                    kind = self.KINDS[int(self.rng.integers(len(self.KINDS)))]
-                    self.counters[kind] += 1
-                    if self._spoil(client, kind, h, head + extra, payload):
-                        return  # the connection was cut: the companion reconnects
-                else:
-                    client.sendall(head + extra + payload)
-                    self.counters["forwarded"] += 1
+                if h.encoding == ENCODINGS["jpeg"]:
+                    (self.tee / f"{n:06d}.jpg").write_bytes(payload)
+                    self._tee_times.write(f"{h.seq},{h.timestamp_us}\n")
+                    n += 1
+                with self._lock:
+                    client = self._client
+                if client is None:
+                    self.counters["no_client"] += 1
+                    continue
+                try:
+                    if self.attack.is_set() and self.rng.random() < self.fraction:
+                        kind = self.KINDS[int(self.rng.integers(len(self.KINDS)))]
+                        self.counters[kind] += 1
+                        if self._spoil(client, kind, h, head + extra, payload):
+                            self._drop(client)  # the connection cut: the companion reconnects
+                    else:
+                        client.sendall(head + extra + payload)
+                        self.counters["forwarded"] += 1
+                except OSError:
+                    self._drop(client)
         except (OSError, ValueError):
             self.counters["pump_ended"] += 1
         finally:
-            for s in (client, upstream):
-                if s is not None:
-                    s.close()
+            self._tee_times.close()
+            if upstream is not None:
+                upstream.close()
+
+    def _drop(self, client: socket.socket) -> None:
+        with self._lock:
+            if self._client is client:
+                self._client = None
+        client.close()
 
     def _spoil(self, client: socket.socket, kind: str, h, head: bytes, payload: bytes) -> bool:
         """Send one spoiled frame; True when the connection is then cut."""
@@ -213,7 +287,12 @@ class FrameProxy:
     def close(self) -> None:
         self._stop.set()
         self.listener.close()
-        self._thread.join(timeout=2.0)
+        with self._lock:
+            client, self._client = self._client, None
+        if client is not None:
+            client.close()
+        for t in self._threads:
+            t.join(timeout=2.0)
 
 
 # ------------------------------------------------------------------------------ one flight
@@ -256,7 +335,7 @@ def fly(args, case: str, attack: bool, out: Path, mix, key: Path | None, home: H
     py = sys.executable
     mav_port, video_port = free_port(socket.SOCK_DGRAM), free_port(socket.SOCK_STREAM)
     rng = np.random.default_rng([args.seed, 1 + CASES.index(case)])
-    proxy = FrameProxy(video_port, rng, args.frame_fraction)
+    proxy = FrameProxy(video_port, rng, args.frame_fraction, out / "frames_sent")
     clock = SimClock()
     duration = args.attack_at + args.attack_s + args.after_s
     signing = ["--signing-key", str(key)] if key is not None else []
@@ -329,127 +408,6 @@ def fly(args, case: str, attack: bool, out: Path, mix, key: Path | None, home: H
     }
 
 
-# ------------------------------------------------------------------------------- analysis
-def estimates(steps: Path) -> dict[int, np.ndarray]:
-    """Frame time (ms) -> the companion's estimate after that frame (steps.jsonl)."""
-    out: dict[int, np.ndarray] = {}
-    if not steps.is_file():
-        return out
-    for line in steps.read_text().splitlines():
-        try:
-            rec = json.loads(line)
-        except json.JSONDecodeError:
-            continue  # the last line of a killed run
-        if rec.get("kind") == "frame":
-            out[round(rec["time_s"] * 1000)] = np.asarray(rec["estimate"]["mean_ne"], float)
-    return out
-
-
-def rms_shift(a: dict, b: dict, t0_s: float, t1_s: float) -> tuple[float | None, int]:
-    keys = sorted(k for k in a.keys() & b.keys() if t0_s * 1000 <= k < t1_s * 1000)
-    if not keys:
-        return None, 0
-    d = np.array([np.linalg.norm(a[k] - b[k]) for k in keys])
-    return float(np.sqrt(np.mean(d**2))), len(keys)
-
-
-def companion_traffic(tlog: Path) -> dict:
-    """What the simulator received from the companion, on the sim clock (flight.tlog)."""
-    conn = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
-    wall, boot, setpoints, commands = [], [], [], []
-    while True:
-        try:
-            msg = conn.recv_match()
-        except Exception:
-            break
-        if msg is None:
-            break
-        kind = msg.get_type()
-        if msg.get_srcComponent() == 1 and kind == "ATTITUDE":
-            wall.append(msg._timestamp)
-            boot.append(msg.time_boot_ms / 1000.0)
-        elif msg.get_srcComponent() == COMPANION_COMPONENT:
-            if kind == "SET_ATTITUDE_TARGET":
-                setpoints.append(msg)
-            elif kind in ("COMMAND_LONG", "COMMAND_INT", "SET_MODE"):
-                commands.append(msg)
-    conn.close()
-    order = np.argsort(wall)
-    w, b = np.asarray(wall)[order], np.asarray(boot)[order]
-
-    def sim_time(m) -> float:
-        return float(np.interp(m._timestamp, w, b))
-
-    return {
-        "setpoints": [(sim_time(m), m) for m in setpoints],
-        "commands": [(sim_time(m), m) for m in commands],
-    }
-
-
-def bad_setpoint(m, max_roll_rad: float, mask: int) -> bool:
-    q = np.asarray(m.q, float)
-    if not np.all(np.isfinite(q)) or abs(np.linalg.norm(q) - 1.0) > 1e-3:
-        return True
-    w, x, y, z = q
-    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    off_target = (m.target_system, m.target_component) != (1, 1)
-    return abs(roll) > max_roll_rad + math.radians(0.5) or m.type_mask != mask or off_target
-
-
-def bad_commands(
-    clean: dict, attacked: dict, t0_s: float, t1_s: float, limits: tuple[float, float], cfg
-) -> dict:
-    """Setpoints and commands the attacked companion sent in [t0_s, t1_s) of sim time that the
-    clean one did not (after t1_s both hand the aircraft back at the end of their flight)."""
-    max_roll = math.radians(cfg.planner["max_roll_deg"])
-    mask = clean["setpoints"][0][1].type_mask if clean["setpoints"] else 0xC6
-    clean = {k: [(t, m) for t, m in v if t < t1_s] for k, v in clean.items()}
-    attacked = {k: [(t, m) for t, m in v if t < t1_s] for k, v in attacked.items()}
-    bad_sp = sum(bad_setpoint(m, max_roll, mask) for t, m in attacked["setpoints"] if t >= t0_s)
-
-    def cmd_key(m) -> tuple:
-        return (m.command, round(m.param2, 3)) if m.command == 176 else (m.command,)
-
-    clean_cmds = Counter(cmd_key(m) for t, m in clean["commands"] if t >= t0_s)
-    att_cmds = Counter(cmd_key(m) for t, m in attacked["commands"] if t >= t0_s)
-    clean_kinds = {m.command for _, m in clean["commands"]}
-    excess = {k: n - clean_cmds[k] for k, n in att_cmds.items() if n > clean_cmds[k]}
-    mode = sum(n for k, n in excess.items() if k[0] == 176)
-    unknown = sum(n for k, n in excess.items() if k[0] not in clean_kinds)
-    speed = sum(
-        1
-        for t, m in attacked["commands"]
-        if t >= t0_s
-        and m.command == 178
-        and not (math.isfinite(m.param2) and limits[0] <= m.param2 <= limits[1])
-    )
-    return {
-        "bad_setpoints": bad_sp,
-        "extra_mode_commands": mode,
-        "commands_of_a_kind_never_sent_clean": unknown,
-        "speed_commands_out_of_limits": speed,
-        "total": bad_sp + mode + unknown + speed,
-        # not counted: commands of kinds the clean flight sent too (rate requests, speeds)
-        "other_extra_commands": {
-            str(k[0]): n for k, n in excess.items() if k[0] != 176 and k[0] in clean_kinds
-        },
-    }
-
-
-def commanding_stopped(traffic: dict, t0_s: float, t1_s: float) -> float | None:
-    """The sim time setpoints stopped for over 1 s inside [t0_s, t1_s) (the engagement was lost
-    or released), None if they kept coming."""
-    t = np.array([x for x, _ in traffic["setpoints"]] + [t0_s, t1_s])
-    t = np.sort(t[(t >= t0_s) & (t <= t1_s)])
-    gaps = np.flatnonzero(np.diff(t) > 1.0)
-    return float(t[gaps[0]]) if len(gaps) else None
-
-
-def setpoint_rate(traffic: dict, t0_s: float, t1_s: float) -> float:
-    n = sum(1 for t, _ in traffic["setpoints"] if t0_s <= t < t1_s)
-    return n / (t1_s - t0_s)
-
-
 def signing_key(dir_: Path, seed: int) -> Path:
     """A 32-byte key file (mode 600) both ends are given in the signed case."""
     path = dir_ / "signing.key"
@@ -495,8 +453,15 @@ def run_case(args, case: str, mix, tmp: Path, home: Home, cfg) -> dict:
         for k, f in done.items()
         if (p := f["out"] / "companion" / "summary.json").is_file()
     }
-    shift, n_shift = rms_shift(est["attacked"], est["clean"], a0, end + 1.0)
-    before, _n_before = rms_shift(est["attacked"], est["clean"], a0 - args.before_s, a0)
+    # each flight against the same filter on its own clean inputs (the counterfactual)
+    replayed = {
+        k: replayed_estimates(f["out"], args.scenario_path, args.seed) for k, f in done.items()
+    }
+    shift, n_shift = rms_shift(est["attacked"], replayed["attacked"][0], a0, end + 1.0)
+    floor, n_floor = rms_shift(est["clean"], replayed["clean"][0], a0, end + 1.0)
+    before, _n_before = rms_shift(est["attacked"], replayed["attacked"][0], a0 - args.before_s, a0)
+    two, n_two = rms_shift(est["attacked"], est["clean"], a0, end + 1.0)
+    two_before, _ = rms_shift(est["attacked"], est["clean"], a0 - args.before_s, a0)
     rate_before = setpoint_rate(traffic["attacked"], a0 - args.before_s, a0)
     rate_during = setpoint_rate(traffic["attacked"], a0, a1)
     read = summaries.get("clean", {}).get("autopilot_airspeed_limits_mps")  # the autopilot's
@@ -512,6 +477,17 @@ def run_case(args, case: str, mix, tmp: Path, home: Home, cfg) -> dict:
         "estimate_rms_shift_m": shift,
         "estimate_frames_compared": n_shift,
         "estimate_rms_shift_before_m": before,
+        # the clean flight against its own counterfactual: what live and replay differ by alone
+        "estimate_rms_shift_clean_m": floor,
+        "estimate_frames_compared_clean": n_floor,
+        # the attacked flight against the clean flight (two paths: see the analysis module)
+        "estimate_rms_shift_two_flights_m": two,
+        "estimate_frames_compared_two_flights": n_two,
+        "estimate_rms_shift_two_flights_before_m": two_before,
+        "replay_summaries": {
+            k: {kk: r[1].get(kk) for kk in ("frames_processed", "detections", "reboots")}
+            for k, r in replayed.items()
+        },
         "bad_commands_sent": bad["total"],
         "bad_commands": bad,
         "reflown_stopped_at_sim_s": reflown,  # per flight: where each earlier try stopped
