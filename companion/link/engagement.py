@@ -14,7 +14,13 @@ for a mode. States:
 - ``released``: the pilot (or a failsafe) changed mode while engaged, or to a third mode while
   the switch was pending: stop, never fight.
 - ``link_lost``: the autopilot went silent: stop commanding at once. When the link is back the
-  state stays ``link_lost`` (commanding nothing) until ``request_engage`` is called again.
+  state stays ``link_lost`` (commanding nothing) until ``request_engage`` is called again, with
+  one exception: an outage of an engaged companion that ends within ``resume_s`` with the
+  autopilot still in the engage mode (nobody took the aircraft meanwhile; a PX4 that left
+  OFFBOARD for its failsafe is not in it) resumes ``engaged`` by itself (counted in
+  ``resumed``). A loaded computer that was descheduled for half a second, or a radio that
+  dropped a few packets, then costs a few setpoints, not the operator's engagement; a longer
+  outage, or any mode change, still waits to be told.
 """
 
 from __future__ import annotations
@@ -39,8 +45,12 @@ class Engagement:
         retry_s: float = 1.0,
         max_tries: int = 5,
         confirm_s: float = 3.0,
+        resume_s: float = 0.0,
     ) -> None:
         self.profile = profile
+        self.resume_s = resume_s  # a shorter outage of an engaged link resumes (0: never)
+        self.resumed = 0
+        self._lost_engaged_at: float | None = None  # when an engaged link was lost
         self.state = "advisory"
         self.retry_s = retry_s
         self.confirm_s = confirm_s
@@ -78,9 +88,17 @@ class Engagement:
         """``ack``: the MAV_RESULT of the latest mode request, None while unanswered."""
         if not link_alive:
             if self.commanding or self._pending:
+                self._lost_engaged_at = now if self.state == "engaged" else None
                 self._pending = False
                 self._enter(now, "link_lost")
             return Decision(False)
+        if self.state == "link_lost" and self._lost_engaged_at is not None:
+            short = now - self._lost_engaged_at <= self.resume_s
+            self._lost_engaged_at = None
+            if short and not self._release and self.profile.is_engaged_mode(custom_mode):
+                self.resumed += 1
+                self._enter(now, "engaged")
+                return Decision(True)
         if self._release:
             self._release = False
             hold = self.commanding and self.profile.is_engaged_mode(custom_mode)

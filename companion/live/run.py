@@ -125,7 +125,11 @@ class LiveRun:
         lk = self.cfg.link
         self.link.open(wait_s=lk["heartbeat_wait_s"])
         self.home = self.link.wait_home(timeout_s=10.0)
-        self.engagement = Engagement(self.link.profile, engage=self.args.engage)
+        self.engagement = Engagement(
+            self.link.profile,
+            engage=self.args.engage,
+            resume_s=self.cfg.link["link_resume_s"],
+        )
         if self.cfg.camera.gimbal is not None:  # the frames need the gimbal's attitude reports
             self.link.request_gimbal(ATTITUDE_STATUS_HZ)
         if self.cfg.camera.gimbal is not None and lk["gimbal_policy"] == "look-at":
@@ -454,6 +458,7 @@ class LiveRun:
             "autopilot_profile": self.link.profile.name if self.link.profile else None,
             "engage": bool(self.args.engage),
             "engagement_history": self.engagement.history if self.engagement else [],
+            "engagement_resumed": self.engagement.resumed if self.engagement else 0,
             "handed_back": handed_back,
             "autopilot_time_s": span,
             "wall_s": wall_s,

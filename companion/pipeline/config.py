@@ -198,6 +198,15 @@ COMPANION_FIELDS = (
     ),
     Field("heartbeat_wait_s", float, 15.0, lo=1.0, hi=600.0, doc="wait for the autopilot"),
     Field(
+        "link_resume_s",
+        float,
+        3.0,
+        lo=0.0,
+        hi=60.0,
+        doc="an engaged link lost for at most this long, the autopilot still in the engage mode, "
+        "resumes by itself (0: always wait for a new engage)",
+    ),
+    Field(
         "gimbal_policy",
         str,
         "look-at",

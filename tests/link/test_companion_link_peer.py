@@ -111,6 +111,8 @@ def test_release_on_pilot_mode_change(tmp_path, video):
 
 
 def test_heartbeat_loss_stops_commanding_and_waits_to_be_told(tmp_path, video):
+    """An outage longer than [companion] link_resume_s (3 s by default) waits for a new engage;
+    a short one, the autopilot still in GUIDED, resumes by itself."""
     port = _free_udp_port()
     ap = FakeAutopilot(port, ARDUPILOT, 12)
     comp = start_companion(port, video, tmp_path / "loss", "--engage")
@@ -119,7 +121,7 @@ def test_heartbeat_loss_stops_commanding_and_waits_to_be_told(tmp_path, video):
         time.sleep(2.5)  # the GUIDED heartbeat has arrived: engaged
         ap.mute = True  # the autopilot goes quiet
         lost = time.monotonic()
-        time.sleep(2.0)
+        time.sleep(4.5)
         n_frames_lost = sum(1 for _ in (comp.out / "steps.jsonl").open())
         ap.mute = False
         back = time.monotonic()
@@ -127,6 +129,12 @@ def test_heartbeat_loss_stops_commanding_and_waits_to_be_told(tmp_path, video):
         quiet_after_back = [t for t, _ in ap.setpoints if back < t]
         comp.proc.send_signal(signal.SIGUSR1)  # told to engage again
         assert _wait(lambda: any(t > back + 3.0 for t, _ in ap.setpoints), 10)
+        time.sleep(1.0)
+        ap.mute = True  # a short outage: 1 s
+        time.sleep(1.0)
+        ap.mute = False
+        back_short = time.monotonic()
+        assert _wait(lambda: any(t > back_short + 0.5 for t, _ in ap.setpoints), 5)
     finally:
         summary = finish(comp)
         ap.close()
@@ -140,6 +148,7 @@ def test_heartbeat_loss_stops_commanding_and_waits_to_be_told(tmp_path, video):
     assert "link_lost" in states and states[-1] == "advisory"
     assert states.index("engaged") < states.index("link_lost")
     assert states[states.index("link_lost") + 1] == "engaged"  # only after SIGUSR1
+    assert states.count("link_lost") == 2 and summary["engagement_resumed"] == 1  # the short one
     # estimating went on by prediction: frames kept being logged while the link was down
     assert n_frames_lost > 0 and summary["frames_processed"] > 0
     loss = [

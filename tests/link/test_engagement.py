@@ -56,6 +56,48 @@ def test_link_loss_stops_and_needs_a_new_engage():
     assert e.update(3.0, True, GUIDED).send_setpoint and e.state == "engaged"
 
 
+def _engaged(resume_s: float) -> Engagement:
+    e = Engagement(ARDUPILOT, engage=True, resume_s=resume_s)
+    e.update(0.0, True, GUIDED)
+    assert e.state == "engaged"
+    return e
+
+
+def test_a_short_outage_resumes_when_the_autopilot_is_still_in_the_engage_mode():
+    e = _engaged(resume_s=3.0)
+    assert not e.update(1.0, False, GUIDED).send_setpoint and e.state == "link_lost"
+    assert not e.update(2.5, False, GUIDED).send_setpoint  # still silent
+    d = e.update(3.9, True, GUIDED)  # back 2.9 s after the loss, still GUIDED
+    assert d.send_setpoint and d.mode_request is None and e.state == "engaged"
+    assert e.resumed == 1
+    assert [s for _, s in e.history] == ["engaged", "link_lost", "engaged"]
+
+
+def test_a_long_outage_or_a_mode_change_waits_to_be_told():
+    e = _engaged(resume_s=3.0)
+    e.update(1.0, False, GUIDED)
+    assert not e.update(4.1, True, GUIDED).send_setpoint  # 3.1 s: too long
+    assert not e.update(4.2, True, GUIDED).send_setpoint and e.state == "link_lost"
+    e = _engaged(resume_s=3.0)
+    e.update(1.0, False, GUIDED)
+    d = e.update(1.5, True, FBWA)  # the pilot took it meanwhile
+    assert not d.send_setpoint and d.mode_request is None and e.state == "link_lost"
+    assert not e.update(1.6, True, GUIDED).send_setpoint  # and later GUIDED is not ours either
+    assert e.resumed == 0
+
+
+def test_no_resume_of_what_was_not_engaged_or_was_released():
+    e = Engagement(ARDUPILOT, engage=True, resume_s=3.0)
+    e.update(0.0, True, LOITER)  # switching: not yet engaged
+    e.update(0.5, False, LOITER)
+    assert not e.update(1.0, True, GUIDED).send_setpoint and e.state == "link_lost"
+    e = _engaged(resume_s=3.0)
+    e.update(1.0, False, GUIDED)
+    e.request_release()  # the operator's release during the outage wins
+    d = e.update(1.5, True, GUIDED)
+    assert not d.send_setpoint and e.state == "link_lost" and e.resumed == 0
+
+
 def test_gives_up_when_mode_is_refused():
     e = Engagement(ARDUPILOT, engage=True, max_tries=3)
     asked = sum(e.update(0.5 * k, True, LOITER).mode_request is not None for k in range(20))
