@@ -171,7 +171,10 @@ def main(argv: list[str] | None = None) -> int:
 
 # --------------------------------------------------------------------------------- --live
 def proc_stats(pid: int) -> dict | None:
-    """VmRSS (MB), threads and open file descriptors of a live process; None once it is gone."""
+    """VmRSS (MB) and its parts (RssAnon: the heap and anonymous maps, where a leak shows;
+    RssFile: the pages of mapped files, libraries' code among them, which a process touches more
+    of as it runs code paths for the first time), threads and open file descriptors of a live
+    process; None once it is gone."""
     try:
         status = Path(f"/proc/{pid}/status").read_text()
         fds = len(os.listdir(f"/proc/{pid}/fd"))
@@ -182,6 +185,8 @@ def proc_stats(pid: int) -> dict | None:
         return None  # exited, not yet reaped
     return {
         "rss_mb": int(fields["VmRSS"].split()[0]) / 1024.0,
+        "rss_anon_mb": int(fields["RssAnon"].split()[0]) / 1024.0,
+        "rss_file_mb": int(fields["RssFile"].split()[0]) / 1024.0,
         "threads": int(fields["Threads"]),
         "fds": fds,
     }
@@ -234,9 +239,16 @@ def series_summary(t_sim: np.ndarray, rows: list[dict], warmup_s: float) -> dict
     t = t_sim[keep]
     rss = np.array([rows[i]["rss_mb"] for i in keep])
     first, last = rows[keep[0]], rows[keep[-1]]
+    parts = {
+        f"{part}_growth_mb_per_hour": growth_mb_per_hour(
+            t, np.array([rows[i][part] for i in keep]), warmup_s
+        )
+        for part in ("rss_anon_mb", "rss_file_mb")
+    }
     return {
         "samples": len(keep),
         "rss_growth_mb_per_hour": growth_mb_per_hour(t, rss, warmup_s),
+        **parts,
         "rss_mb_first_last": [first["rss_mb"], last["rss_mb"]],
         "rss_mb_max": float(rss.max()),
         "fds_first_last": [first["fds"], last["fds"]],
