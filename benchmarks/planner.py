@@ -6,9 +6,11 @@ tracked target, a few metres across, ahead of the aircraft). Prints and optional
 ``{"fast": {"spread": {"500": {"p50_ms", "p95_ms"}, ...}, "tight": {...}}, "faithful": {...}}``.
 
 Usage: ``benchmarks/planner.py --json out/bench/planner.json [--repeats 15] [--large-repeats 5]
-[--faithful-repeats 3] [--frames-per-step K] [--estimator NAME]``. The machine's load average
-is recorded beside the figures, and the planner's settings (estimator, frames_per_step) in
-``config``.
+[--faithful-repeats 3] [--frames-per-step K] [--estimator NAME] [--pointing NAME]``.
+``--pointing`` other than fixed puts the camera on a two-axis gimbal (``camera.gimbal.GimbalSpec``
+defaults) that the planner models (``RhcConfig.pointing``). The machine's load average is
+recorded beside the figures, and the planner's settings (estimator, frames_per_step, pointing)
+in ``config``.
 """
 
 from __future__ import annotations
@@ -28,7 +30,9 @@ _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 
 from camera.geometry import CameraModel  # noqa: E402
+from camera.gimbal import GimbalSpec  # noqa: E402
 from companion.planning.column_entropy import warm_up  # noqa: E402
+from companion.planning.options import POINTINGS  # noqa: E402
 from companion.planning.platform import CoordinatedTurn, PlatformState  # noqa: E402
 from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig  # noqa: E402
 from companion.tracking.camera_sensor import CameraSensor  # noqa: E402
@@ -76,8 +80,15 @@ def main(argv: list[str] | None = None) -> int:
         "--frames-per-step", type=int, default=1, help="camera looks per horizon step (K)"
     )
     ap.add_argument("--estimator", default=RhcConfig.estimator, help="the planner's step entropy")
+    ap.add_argument(
+        "--pointing",
+        choices=POINTINGS,
+        default="fixed",
+        help="the camera's pointing the planner models (not fixed: on a gimbal)",
+    )
     args = ap.parse_args(argv)
-    cam = CameraModel(640, 480, hfov_rad=math.radians(24.0))
+    gimbal = None if args.pointing == "fixed" else GimbalSpec()
+    cam = CameraModel(640, 480, hfov_rad=math.radians(24.0), gimbal=gimbal)
     sensor = CameraSensor(cam)
     road = RoadNetwork(
         [Road(np.array([[-600.0, -500.0], [-150.0, -120.0], [100.0, 150.0]]), direction="forward")]
@@ -87,7 +98,11 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(42)
     out: dict = {"fast": {"spread": {}, "tight": {}}, "faithful": {"spread": {}, "tight": {}}}
     out["load_average_start"] = list(os.getloadavg())
-    common = {"frames_per_step": args.frames_per_step, "estimator": args.estimator}
+    common = {
+        "frames_per_step": args.frames_per_step,
+        "estimator": args.estimator,
+        "pointing": args.pointing,
+    }
     fast = RecedingHorizonPlanner(platform, motion, sensor, RhcConfig(**common))
     faithful = RecedingHorizonPlanner(
         platform, motion, sensor, RhcConfig(mode="faithful", **common)
@@ -104,7 +119,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"faithful {name} 500: {out['faithful'][name]['500']}", file=sys.stderr)
     out["load_average_end"] = list(os.getloadavg())
     out["cpu_count"] = os.cpu_count()
-    keys = ("mixture", "binned", "blas_threads", "frames_per_step", "estimator")
+    keys = ("mixture", "binned", "blas_threads", "frames_per_step", "estimator", "pointing")
     out["config"] = {k: getattr(fast.config, k) for k in keys}
     out["optional"] = {
         m: importlib.util.find_spec(m) is not None for m in ("numba", "threadpoolctl")

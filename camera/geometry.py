@@ -22,15 +22,9 @@ Pixels: OpenCV convention, pixel (u, v) has its centre at integer coordinates, s
 u in [-0.5, W - 0.5], v in [-0.5, H - 0.5]; the default principal point is ((W-1)/2, (H-1)/2) and
 the default focal length gives exactly ``hfov`` across the full image width.
 
-Footprint (the sensor footprint F(y) of eq. 18): the ground seen by the camera, limited to
-``footprint_max_range_m`` horizontal distance from the point below the camera. Corner rays that
-miss the ground (at or above the horizon) are handled by clipping the image in the camera's
-normalised plane against the half-plane of rays that point down enough to land beyond that range;
-the result is then cut by the range disk (a 64-gon). ``Footprint.clipped`` tells that either cut
-happened. A camera that sees no ground (all rays above the horizon, or altitude <= 0) has an empty
-footprint. ``in_footprint`` uses the same definition (in image, in front, within range). With lens
-distortion the image border is sampled at 32 points per edge (a polygon of 128 vertices), while
-``in_footprint`` and ``project`` use the exact distortion model.
+Footprint (the sensor footprint F(y) of eq. 18): ``CameraModel.footprint``, the polygon built by
+``camera.footprint``; ``in_footprint`` uses the same definition (in image, in front, within
+``footprint_max_range_m`` horizontal distance), with lens distortion through the exact model.
 
 A pose with a NaN or infinite value is rejected by ``Pose`` with a ValueError.
 """
@@ -45,6 +39,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from camera.footprint import Footprint, ground_footprint
 from camera.gimbal import GimbalAttitude, GimbalSpec
 from infotrack.config import ConfigError, Field, read_table
 
@@ -99,7 +94,6 @@ CAMERA_FIELDS: tuple[Field, ...] = (
 _R_CB0 = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 # the mount's frame in the gimbal frame: the gimbal frame pitched up by 90 deg (Ry(pi/2))
 _R_GIMBAL_MOUNT = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
-_DISK_SIDES = 64
 
 
 def euler_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
@@ -114,6 +108,24 @@ def euler_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
             [-sp, cp * sr, cp * cr],
         ]
     )
+
+
+def gimbal_mount_bases(pitch: np.ndarray, yaw_earth: np.ndarray) -> np.ndarray:
+    """``CameraModel.mount_base`` (P, 3, 3) of many gimbal attitudes at once (roll 0 from the
+    horizon, as the planner models a two-axis gimbal): pitch from the horizon and yaw from north,
+    arrays (P,); the frame the mount sits in -> NED."""
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw_earth), np.sin(yaw_earth)
+    zero = np.zeros_like(cp)
+    gimbal_to_ned = np.stack(  # euler_zyx(0, pitch, yaw)
+        [
+            np.stack([cy * cp, -sy, cy * sp], axis=-1),
+            np.stack([sy * cp, cy, sy * sp], axis=-1),
+            np.stack([-sp, zero, cp], axis=-1),
+        ],
+        axis=-2,
+    )
+    return gimbal_to_ned @ _R_GIMBAL_MOUNT
 
 
 @dataclass(frozen=True, eq=False)
@@ -156,26 +168,6 @@ class Pose:
         return Pose(self.position_ned, self.roll, self.pitch, self.yaw, gimbal)
 
 
-@dataclass(frozen=True, eq=False)
-class Footprint:
-    """Ground polygon (M, 2) north/east seen by the camera, in image-border order; ``clipped``
-    when rays missed the ground or the range limit cut it; M == 0 when no ground is seen."""
-
-    polygon: np.ndarray
-    clipped: bool
-
-    @property
-    def empty(self) -> bool:
-        return len(self.polygon) == 0
-
-    def area_m2(self) -> float:
-        """Polygon area (shoelace), 0 if empty."""
-        if len(self.polygon) < 3:
-            return 0.0
-        x, y = self.polygon[:, 0], self.polygon[:, 1]
-        return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
-
-
 def _as_points3(points: np.ndarray) -> np.ndarray:
     p = np.asarray(points, float)
     if p.ndim == 1:
@@ -194,23 +186,6 @@ def _as_pixels(pixels: np.ndarray) -> np.ndarray:
     if px.ndim != 2 or px.shape[1] != 2:
         raise ValueError(f"pixels: expected shape (N, 2), got {px.shape}")
     return px
-
-
-def clip_half_plane(poly: np.ndarray, n: np.ndarray, offset: float) -> np.ndarray:
-    """Sutherland-Hodgman: keep the part of polygon (M, d) where poly @ n >= offset."""
-    if len(poly) == 0:
-        return poly
-    s = poly @ n - offset
-    out = []
-    m = len(poly)
-    for i in range(m):
-        j = (i + 1) % m
-        a, b, sa, sb = poly[i], poly[j], s[i], s[j]
-        if sa >= 0.0:
-            out.append(a)
-        if (sa >= 0.0) != (sb >= 0.0):
-            out.append(a + (b - a) * (sa / (sa - sb)))
-    return np.asarray(out, float).reshape(-1, poly.shape[1])
 
 
 class CameraModel:
@@ -461,35 +436,11 @@ class CameraModel:
         return float(np.linalg.norm(np.append(ground[0], 0.0) - pose.position_ned))
 
     def footprint(self, pose: Pose, max_range_m: float | None = None) -> Footprint:
-        """The ground polygon seen by the camera (see the module docstring for clipping);
-        ``max_range_m`` overrides ``footprint_max_range_m``."""
-        alt = pose.altitude_m
-        if alt <= 0.0:
-            return Footprint(np.zeros((0, 2)), True)
+        """The ground polygon seen by the camera (``camera.footprint.ground_footprint``: the
+        clipping); ``max_range_m`` overrides ``footprint_max_range_m``."""
         R, C = self.world_to_camera(pose)
         rmax = self.footprint_max_range_m if max_range_m is None else float(max_range_m)
-        poly = np.hstack([self._border_norm, np.ones((len(self._border_norm), 1))])
-        n_down = R[:, 2]  # world down axis in camera coordinates: d_z = n_down . ray
-        delta = min(0.5, alt / (2.0 * rmax))
-        clipped = bool(np.any(poly @ n_down < delta))
-        if clipped:
-            poly = clip_half_plane(poly, n_down, delta)
-            if len(poly) < 3:
-                return Footprint(np.zeros((0, 2)), True)
-        d = poly @ R  # world directions
-        ground = C[:2] + (alt / d[:, 2])[:, None] * d[:, :2]
-        rel = ground - C[:2]
-        if np.any(np.sum(rel * rel, axis=1) > rmax * rmax):
-            clipped = True
-            ang = 2.0 * np.pi * (np.arange(_DISK_SIDES) + 0.5) / _DISK_SIDES
-            normals = np.column_stack([np.cos(ang), np.sin(ang)])
-            off = -rmax * math.cos(math.pi / _DISK_SIDES)
-            for nrm in normals:
-                rel = clip_half_plane(rel, -nrm, off)
-            if len(rel) < 3:
-                return Footprint(np.zeros((0, 2)), True)
-            ground = C[:2] + rel
-        return Footprint(ground, clipped)
+        return ground_footprint(self._border_norm, R, C, pose.altitude_m, rmax)
 
     def _ground_xyz(self, pose: Pose, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Camera coordinates (x, y, z), each (N,), of ground points (N, 2), without temporaries."""
@@ -595,4 +546,11 @@ class CameraModel:
         return angles, inside
 
 
-__all__ = ["CAMERA_FIELDS", "CameraModel", "Footprint", "GimbalAttitude", "Pose", "euler_zyx"]
+__all__ = [
+    "CAMERA_FIELDS",
+    "CameraModel",
+    "GimbalAttitude",
+    "Pose",
+    "euler_zyx",
+    "gimbal_mount_bases",
+]

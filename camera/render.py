@@ -20,7 +20,8 @@ from typing import Any
 import cv2
 import numpy as np
 
-from camera.geometry import CameraModel, Pose, clip_half_plane
+from camera.footprint import clip_half_plane
+from camera.geometry import CameraModel, Pose
 from camera.ground import MAX_MOSAIC, GroundScene
 from camera.render_config import RENDER_FIELDS, read_bgr
 from camera.target import TargetAppearance

@@ -1,7 +1,9 @@
 """`companion run` with a gimballed camera (``[camera.gimbal]``): each frame is placed on the
 gimbal attitude the autopilot reported for its exposure time (GIMBAL_DEVICE_ATTITUDE_STATUS, in
 the link's pose history), and while engaged the gimbal is pointed at the estimate
-(``[companion] gimbal_policy = "look-at"``), rate limited. Advisory mode commands no gimbal.
+(``[companion] gimbal_policy = "look-at"``), or at the estimate moved by the latest plan's aim
+offset for the current step (``"planned"``: ``RhcConfig.pointing``), rate limited. Advisory mode
+commands no gimbal.
 
 Where it aims is ``companion.planning.aim``: the particle mass within the camera's reach."""
 
@@ -44,10 +46,12 @@ class LookAtPointing:
         self.period_s = 1.0 / hz
         self._next = -math.inf
 
-    def step(self, t_ap: float, engaged: bool, particles) -> bool:
+    def step(
+        self, t_ap: float, engaged: bool, particles, offset_ne: np.ndarray | None = None
+    ) -> bool:
         """Send the pointing due at autopilot time ``t_ap`` at the ``aim_point`` of
-        ``particles()`` (the filter's ParticleSet, taken only when a command is due); True when
-        one was sent."""
+        ``particles()`` (the filter's ParticleSet, taken only when a command is due), moved by
+        ``offset_ne`` (north, east m: a planned pointing's); True when one was sent."""
         if not engaged or t_ap < self._next:
             return False
         sample = self.link.poses.sample(t_ap)
@@ -56,6 +60,8 @@ class LookAtPointing:
         ps, pose = particles(), sample.pose
         reach = reach_m(pose.altitude_m, self.detection_range_m)
         mean_ne = aim_point(ps.positions, ps.weights(), pose.position_ned[:2], reach)
+        if offset_ne is not None:
+            mean_ne = mean_ne + np.asarray(offset_ne, float)
         if not np.all(np.isfinite(mean_ne)):
             return False
         self._next = t_ap + self.period_s

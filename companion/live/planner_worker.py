@@ -62,6 +62,15 @@ class PlanDeadline:
         return now + unit >= self.end_s
 
 
+def planner_pointing(cfg: CompanionConfig) -> str:
+    """``RhcConfig.pointing`` for ``companion run``: the gimbal policy that will point the camera
+    ("look-at", "planned"), "fixed" without a ``[camera.gimbal]`` or with ``gimbal_policy`` none."""
+    policy = cfg.link["gimbal_policy"]
+    if cfg.camera.gimbal is None or policy == "none":
+        return "fixed"
+    return policy
+
+
 class PlanController:
     """The control law of ``[planner]`` (RHC or proportional) with its own generator: what the
     planner process runs for each request."""
@@ -85,6 +94,8 @@ class PlanController:
                 frames_per_step=cfg.frames_per_step,
                 estimator=p["estimator"],
                 predictive_runs=p["predictive_runs"],
+                pointing=planner_pointing(cfg),
+                gimbal_rate_dps=cfg.link["gimbal_rate_dps"],
             )
             self.planner = RecedingHorizonPlanner(self.platform, motion, sensor, rhc)
         self.prop = ProportionalController(p["gain_per_s"], p["u_max_rad_s"])

@@ -21,6 +21,7 @@ import numpy as np
 
 from companion.link.engagement import Engagement, SpeedCommandGate
 from companion.link.mavlink_link import AutopilotLink
+from companion.link.pose_history import PoseHistory
 from companion.live.checkpoint import LiveCheckpoints
 from companion.live.gimbal_pointing import ATTITUDE_STATUS_HZ, LookAtPointing
 from companion.live.history import PlanLog, TrackLog
@@ -35,7 +36,7 @@ from companion.pipeline.builders import (
 from companion.pipeline.config import CompanionConfig
 from companion.pipeline.gimbal_pose import camera_pose
 from companion.pipeline.tracker_loop import FrameResult, FrameTracker, draw_overlay, frame_record
-from companion.planning.platform import PlatformState, bank_angle
+from companion.planning.platform import PlatformState, bank_angle, wrap_angle
 from companion.planning.speed import footprint_lead_m
 from companion.video.sources import FrameSource, VideoFrame, open_source
 from companion.web.options import open_web_view
@@ -60,6 +61,28 @@ def percentile(values: list[float], q: float) -> float | None:
 
 
 # --------------------------------------------------------------------------------- the loop
+def platform_state(poses: PoseHistory, t: float, gimbal: bool) -> PlatformState | None:
+    """The planner's start at ``t`` (autopilot clock) from the pose history: position, course
+    (the heading below 3 m/s), ground speed and, with a ``gimbal``, the gimbal's pitch and yaw
+    (from the course the planner flies, not the heading) when a report covers ``t``; None without
+    a pose."""
+    s = poses.sample(t)
+    if s is None:
+        return None
+    vn, ve = float(s.velocity_ned[0]), float(s.velocity_ned[1])
+    speed = math.hypot(vn, ve)
+    course = math.atan2(ve, vn) if speed > 3.0 else s.pose.yaw
+    g = poses.gimbal_at(t) if gimbal else None
+    return PlatformState(
+        float(s.pose.position_ned[0]),
+        float(s.pose.position_ned[1]),
+        course,
+        max(speed, 5.0),
+        s.pose.altitude_m,
+        None if g is None else (g[1], float(wrap_angle(g[2] + s.pose.yaw - course))),
+    )
+
+
 class LiveRun:
     """One `companion run`: owns the link, the source, the tracker, the planner and the logs."""
 
@@ -118,7 +141,8 @@ class LiveRun:
         self.video = None
         self.home: Home | None = None
         self.view = None  # the live web view (--web)
-        self.pointing: LookAtPointing | None = None  # [camera.gimbal], gimbal_policy look-at
+        # [camera.gimbal], gimbal_policy look-at or planned
+        self.pointing: LookAtPointing | None = None
 
     # -- set-up -------------------------------------------------------------------------
     def start(self) -> None:
@@ -132,7 +156,7 @@ class LiveRun:
         )
         if self.cfg.camera.gimbal is not None:  # the frames need the gimbal's attitude reports
             self.link.request_gimbal(ATTITUDE_STATUS_HZ)
-        if self.cfg.camera.gimbal is not None and lk["gimbal_policy"] == "look-at":
+        if self.cfg.camera.gimbal is not None and lk["gimbal_policy"] in ("look-at", "planned"):
             self.pointing = LookAtPointing(
                 self.link,
                 self.cfg.camera,
@@ -220,19 +244,7 @@ class LiveRun:
 
     # -- per control period -------------------------------------------------------------
     def _platform_state(self, t: float) -> PlatformState | None:
-        s = self.link.poses.sample(t)
-        if s is None:
-            return None
-        vn, ve = float(s.velocity_ned[0]), float(s.velocity_ned[1])
-        speed = math.hypot(vn, ve)
-        course = math.atan2(ve, vn) if speed > 3.0 else s.pose.yaw
-        return PlatformState(
-            float(s.pose.position_ned[0]),
-            float(s.pose.position_ned[1]),
-            course,
-            max(speed, 5.0),
-            s.pose.altitude_m,
-        )
+        return platform_state(self.link.poses, t, self.cfg.camera.gimbal is not None)
 
     def _request_plan(self, t: float) -> None:
         state = self._platform_state(t)
@@ -306,6 +318,15 @@ class LiveRun:
         limit = math.radians(self.cfg.planner["max_roll_deg"])
         roll = float(bank_angle(self.plan.speed_mps, u))
         return float(np.clip(roll, -limit, limit))
+
+    def _aim_offset(self, t: float) -> np.ndarray | None:
+        """The latest plan's aim offset (north, east m) for the step at ``t`` (gimbal_policy
+        planned; None otherwise or before a plan that has one)."""
+        offsets = None if self.plan is None else self.plan.summary.get("pointing_offset_ne")
+        if offsets is None or self.cfg.link["gimbal_policy"] != "planned":
+            return None
+        k = int(max(0.0, t - self.plan.time_s) // self.cfg.planner["dt_s"])
+        return np.asarray(offsets[min(k, len(offsets) - 1)], float)
 
     def _engage_step(self, t_ap: float | None) -> None:
         now = time.monotonic()
@@ -419,7 +440,8 @@ class LiveRun:
                     next_pub = max(next_pub + pub_period, latest)
                 if self.pointing is not None:
                     engaged = self.engagement.state == "engaged" and self.link.alive()
-                    self.pointing.step(latest, engaged, lambda: self.tracker.pf.particles)
+                    particles = lambda: self.tracker.pf.particles  # noqa: E731
+                    self.pointing.step(latest, engaged, particles, self._aim_offset(latest))
                 if self.args.duration and latest - t_start >= self.args.duration:
                     break
         return t_start

@@ -18,7 +18,7 @@ import numpy as np
 from camera.classify import ColourClassifier
 from camera.geometry import CameraModel
 from camera.target import TargetAppearance
-from companion.planning.options import PLANNER_ESTIMATORS, TIE_BREAKS
+from companion.planning.options import GIMBAL_RATE_DPS, PLANNER_ESTIMATORS, TIE_BREAKS
 from infotrack.bundled import SCENARIOS_DIR, resolve_bundled
 from infotrack.config import ConfigError, Field, in_file, load_toml, read_table
 from infotrack.geodesy import Home
@@ -210,10 +210,11 @@ COMPANION_FIELDS = (
         "gimbal_policy",
         str,
         "look-at",
-        choices=("look-at", "none"),
-        doc="with [camera.gimbal], engaged: point it at the estimate's mean (look-at) or leave it",
+        choices=("look-at", "planned", "none"),
+        doc="with [camera.gimbal], engaged: point it at the estimate's mean (look-at), where the "
+        "planner chose (planned) or leave it; look-at and planned are the planner's camera model",
     ),
-    Field("gimbal_rate_dps", float, 30.0, lo=1.0, hi=500.0, doc="look-at slew limit"),
+    Field("gimbal_rate_dps", float, GIMBAL_RATE_DPS, lo=1.0, hi=500.0, doc="look-at slew limit"),
     Field("gimbal_hz", float, 5.0, lo=0.5, hi=50.0, doc="gimbal pointing command rate"),
 )
 HOME_FIELDS = (

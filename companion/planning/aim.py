@@ -27,11 +27,15 @@ def reach_m(altitude_m: float, detection_range_m: tuple[float, float] | None) ->
     return math.sqrt(max(slant * slant - alt * alt, 0.0))
 
 
-def aim_point(positions: np.ndarray, weights: np.ndarray, uav_ne: np.ndarray, reach_m: float):
+def aim_point(
+    positions: np.ndarray, weights: np.ndarray, uav_ne: np.ndarray, reach_m: float
+) -> np.ndarray:
     """Where look-at points (north, east): the weighted mean of the particles within ``reach_m``
-    of ``uav_ne``, or of all of them when those hold under ``MIN_MASS`` of the weight."""
-    near = np.sum((positions - uav_ne) ** 2, axis=1) <= reach_m * reach_m
+    of ``uav_ne``, or of all of them when those hold under ``MIN_MASS`` of the weight.
+    ``uav_ne`` (2,) gives (2,); many positions (..., 2) give an aim point for each (..., 2)."""
+    uav = np.asarray(uav_ne, float)
+    near = np.sum((positions - uav[..., None, :]) ** 2, axis=-1) <= reach_m * reach_m
     w = weights * near
-    if w.sum() < MIN_MASS * weights.sum():
-        w = weights
-    return (w @ positions) / w.sum()
+    spread = w.sum(axis=-1) < MIN_MASS * weights.sum()
+    w = np.where(np.asarray(spread)[..., None], weights, w)
+    return (w @ positions) / w.sum(axis=-1)[..., None]

@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from camera.geometry import Pose
+from camera.geometry import GimbalAttitude, Pose
 from companion.planning.platform import Rollout
 
 
@@ -27,12 +27,16 @@ def candidate_controls(u_max: float, n_u: int, n_c: int, horizon_steps: int) -> 
 
 def pose_at(rollout: Rollout, i: int, k: int) -> Pose:
     """Camera pose of candidate ``i`` after step ``k`` of ``rollout``: level pitch, the bank of
-    the step's turn rate."""
+    the step's turn rate, and the gimbal's attitude there when the rollout has one."""
+    gimbal = None
+    if rollout.gimbal_pitch is not None and rollout.gimbal_yaw is not None:
+        gimbal = GimbalAttitude(rollout.gimbal_pitch[i, k], rollout.gimbal_yaw[i, k])
     return Pose(
         np.array([rollout.north[i, k], rollout.east[i, k], -rollout.altitude_m]),
         rollout.roll[i, k],
         0.0,
         rollout.yaw[i, k],
+        gimbal,
     )
 
 

@@ -10,8 +10,9 @@ sequential one-look filter updates of the particles where the target is at the s
 
 ``looks_log_likelihood`` is the reference: each look is the sensor's own ``predict``,
 ``sample_many`` and ``log_likelihood_many``. ``LookBatch`` computes the same for many looks at
-once: the footprint test and bearings of every particle from every look's camera as array
-operations, and, for the two-angle sensor without clutter, the summed Gaussian terms as matrix
+once: the footprint test and bearings of every particle from every look's camera (the level-pitch
+body's, or with the rollout's gimbal attitudes, ``planning.gimbal_model``, the gimbal frame's) as
+array operations, and, for the two-angle sensor without clutter, the summed Gaussian terms as matrix
 products (``|z - b|^2 = |z|^2 - 2 z.b + |b|^2`` over the looks that saw something), or, with
 clutter (``false_alarm_prob > 0``: a detection inside the footprint is the target's or clutter,
 ``logaddexp``), one pass over the detecting looks (compiled with numba when installed). Other
@@ -29,8 +30,9 @@ try:  # the compiled clutter terms (the ``fast`` extra); the numpy loop below is
     import numba
 except ImportError:  # pragma: no cover
     numba = None
+from camera.geometry import gimbal_mount_bases
 from companion.planning.candidates import pose_at
-from companion.planning.platform import Rollout
+from companion.planning.platform import Rollout, wrap_angle
 from companion.tracking.camera_sensor import CameraSensor
 
 
@@ -100,20 +102,26 @@ class LookBatch:
         yaw = looks.yaw[np.ix_(rows, m)].ravel()
         roll = looks.roll[np.ix_(rows, m)].ravel()
         alt = float(looks.altitude_m)
-        if cam.stabilise != "none":
-            roll = np.zeros_like(roll)
-        # world -> camera: R = R_cam_body @ (Rz(yaw) Rx(roll)).T for level-pitch poses
-        cy, sy, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(roll), np.sin(roll)
-        zero = np.zeros_like(yaw)
-        body_to_ned = np.stack(
-            [
-                np.stack([cy, -sy * cr, sy * sr], axis=-1),
-                np.stack([sy, cy * cr, -cy * sr], axis=-1),
-                np.stack([zero, sr, cr], axis=-1),
-            ],
-            axis=-2,
-        )  # (P, 3, 3)
-        rot = np.einsum("ij,pkj->pik", cam.R_cam_body, body_to_ned)
+        if looks.gimbal_pitch is not None and looks.gimbal_yaw is not None:
+            # a gimbal look: the mount sits in the gimbal frame (``CameraModel.mount_base``)
+            pitch = looks.gimbal_pitch[np.ix_(rows, m)].ravel()
+            yaw_earth = wrap_angle(looks.gimbal_yaw[np.ix_(rows, m)].ravel() + yaw)
+            base = gimbal_mount_bases(pitch, yaw_earth)  # (P, 3, 3)
+        else:
+            if cam.stabilise != "none":
+                roll = np.zeros_like(roll)
+            # world -> camera: R = R_cam_body @ (Rz(yaw) Rx(roll)).T for level-pitch poses
+            cy, sy, cr, sr = np.cos(yaw), np.sin(yaw), np.cos(roll), np.sin(roll)
+            zero = np.zeros_like(yaw)
+            base = np.stack(
+                [
+                    np.stack([cy, -sy * cr, sy * sr], axis=-1),
+                    np.stack([sy, cy * cr, -cy * sr], axis=-1),
+                    np.stack([zero, sr, cr], axis=-1),
+                ],
+                axis=-2,
+            )  # (P, 3, 3)
+        rot = np.einsum("ij,pkj->pik", cam.R_cam_body, base)
         centre = np.stack([north, east, np.full_like(north, -alt)], axis=-1)
         t = -np.einsum("pij,pj->pi", rot, centre)
         n = np.tile(x_looks[:, :, 0], (len(rows), 1))  # (P, N): look j's particles
@@ -213,20 +221,24 @@ class LookBatch:
         log_empty = np.where(inside, np.log(pm), 0.0) + log_no_fa  # (K, N)
         ll = (1.0 - seen_f) @ log_empty
         log_norm = math.log(2.0 * math.pi * sigma**2)  # two angles: 0.5 dim log(2 pi s^2)
-        log_hit = np.log1p(-pm)
+        with np.errstate(divide="ignore"):  # P_miss 1 (beyond the detection range): -inf
+            log_hit = np.log1p(-pm)
         used = np.flatnonzero(seen.any(axis=0))  # the looks with something seen
         if len(used) == 0:
             return ll
         bearing = np.zeros((inside.shape[0], n, 2))
         bearing[used] = self._bearing(g, j0 + used, None)
         if pfa == 0.0:
-            ll += seen_f @ np.where(inside, log_hit, 0.0)
+            # a detection rules out the particles outside the footprint and those it cannot
+            # detect (a gimbal's footprint reaches past the detection range)
+            hit = inside & (pm < 1.0)
+            ll += seen_f @ np.where(hit, log_hit, 0.0)
             zd = np.where(seen[:, :, None], z, 0.0)
             cross = zd.reshape(s_n, -1) @ bearing.transpose(0, 2, 1).reshape(-1, n)
             r2 = np.sum(zd * zd, axis=(1, 2))[:, None] - 2.0 * cross
             r2 += seen_f @ np.sum(bearing * bearing, axis=2)
             ll += -0.5 * r2 / sigma**2 - seen_f.sum(axis=1)[:, None] * log_norm
-            ll[seen_f @ (~inside).astype(float) > 0.0] = -np.inf
+            ll[seen_f @ (~hit).astype(float) > 0.0] = -np.inf
         else:
             log_fa = math.log(pfa) + self.sensor.clutter_log_density
             s_i, k_i = np.nonzero(seen)

@@ -20,13 +20,16 @@ G_MPS2 = 9.8  # Table 2
 
 @dataclass(frozen=True)
 class PlatformState:
-    """Planar aircraft state: position (north, east) in metres, heading in radians."""
+    """Planar aircraft state: position (north, east) in metres, heading in radians; ``gimbal``
+    the camera gimbal's (pitch from the horizon, yaw from the heading) in radians at plan time
+    (None: not known, a gimbal model starts at its look-at angles)."""
 
     north_m: float
     east_m: float
     yaw: float
     speed_mps: float = 20.0
     altitude_m: float = 150.0
+    gimbal: tuple[float, float] | None = None
 
 
 def bank_angle(speed_mps: float, turn_rate: np.ndarray | float, g: float = G_MPS2) -> np.ndarray:
@@ -67,7 +70,9 @@ class Rollout:
     """Future platform states after each step: arrays (C, T) for C control sequences of T steps.
 
     ``roll`` is the bank held during the step that ends at that state (the attitude the camera
-    has when it looks at the end of the step).
+    has when it looks at the end of the step). ``gimbal_pitch`` and ``gimbal_yaw`` (C, T), when
+    set, are the camera gimbal's attitude there (pitch from the horizon, yaw from the heading,
+    radians: ``planning.gimbal_model``); None: the camera on its fixed mount.
     """
 
     north: np.ndarray
@@ -75,6 +80,8 @@ class Rollout:
     yaw: np.ndarray
     roll: np.ndarray
     altitude_m: float
+    gimbal_pitch: np.ndarray | None = None
+    gimbal_yaw: np.ndarray | None = None
 
 
 class CoordinatedTurn:

@@ -43,6 +43,13 @@ paper's plain argmin.
 ``adaptive``: draw further batches of samples until the best candidate's 3-sigma interval
 separates from the runner-up's or ``max_samples`` is reached (end of section III-A).
 
+``pointing``: the camera of the looks. "fixed" (default) is the mount as configured; with a
+``[camera.gimbal]``, "look-at" puts each look's camera on the attitude the live look-at policy
+would command there and "planned" adds the aim offsets of a greedy per-step choice
+(``planning.gimbal_model``; ``Plan.gimbal`` and ``Plan.pointing`` record them). The attitudes are
+a function of the plan's inputs, so the search, the adaptive batches, the predictive runs and the
+"intercept" tie-break's base policy (``planning.terminal``) share them.
+
 The parts live beside this module, composed here: ``planning.candidates`` (the turn-rate
 sequences and the camera poses along their rollouts), ``planning.scoring`` (the sampled costs,
 faithful and fast), ``planning.mixture`` and ``planning.kernels32`` (the fast path's mixture sums)
@@ -61,7 +68,15 @@ from typing import Any
 import numpy as np
 
 from companion.planning.candidates import candidate_controls
-from companion.planning.options import MIXTURES, MODES, PLANNER_ESTIMATORS, TIE_BREAKS
+from companion.planning.gimbal_model import GimbalPlanModel
+from companion.planning.options import (
+    GIMBAL_RATE_DPS,
+    MIXTURES,
+    MODES,
+    PLANNER_ESTIMATORS,
+    POINTINGS,
+    TIE_BREAKS,
+)
 from companion.planning.platform import CoordinatedTurn, PlatformState, Rollout
 from companion.planning.scoring import (
     COLUMN_ESTIMATORS,
@@ -116,6 +131,13 @@ class RhcConfig:
     # (``Plan.predictive``): the fast search shares one propagation across samples (common random
     # numbers), so its samples understate the spread of the cost the filter will have
     predictive_runs: int = 0
+    # the camera's pointing in the rollouts (``POINTINGS``): "fixed", the mount as configured
+    # (the paper's); "look-at", each look's camera on the gimbal attitude the live look-at policy
+    # would command there (``planning.gimbal_model``); "planned", pointing offsets searched with
+    # the turns. The last two need a camera with a gimbal (checked by the planner)
+    pointing: str = "fixed"
+    # the modelled pointing's slew limit (deg/s), as ``[companion] gimbal_rate_dps``
+    gimbal_rate_dps: float = GIMBAL_RATE_DPS
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -138,6 +160,10 @@ class RhcConfig:
             raise ValueError(
                 f"estimator must be one of {PLANNER_ESTIMATORS}, got {self.estimator!r}"
             )
+        if self.pointing not in POINTINGS:
+            raise ValueError(f"pointing must be one of {POINTINGS}, got {self.pointing!r}")
+        if not (math.isfinite(self.gimbal_rate_dps) and self.gimbal_rate_dps > 0.0):
+            raise ValueError(f"gimbal_rate_dps must be > 0, got {self.gimbal_rate_dps!r}")
         if self.blas_threads is not None and self.blas_threads < 1:
             raise ValueError(f"blas_threads must be >= 1 or None, got {self.blas_threads!r}")
 
@@ -160,6 +186,11 @@ class Plan:
     # a plan made against a deadline: what it evaluated and what it had no time for
     # (``RecedingHorizonPlanner.plan``); None for a plan without one
     evaluated: dict[str, Any] | None = None
+    # pointing "planned": each candidate's aim offsets (C, T, 2) north/east from the look-at aim
+    # point, per step (None otherwise); "look-at" and "planned": the gimbal's (pitch, yaw from the
+    # heading) at each step's last look (C, T, 2), radians (None for the fixed camera)
+    pointing: np.ndarray | None = None
+    gimbal: np.ndarray | None = None
 
     @property
     def sequence(self) -> np.ndarray:
@@ -189,6 +220,10 @@ class Plan:
         }
         if self.evaluated is not None:
             out["evaluated"] = dict(self.evaluated)
+        if self.pointing is not None:
+            out["pointing_offset_ne"] = self.pointing[self.best].tolist()
+        if self.gimbal is not None:
+            out["gimbal_deg"] = np.degrees(self.gimbal[self.best]).tolist()
         return out
 
 
@@ -207,6 +242,14 @@ class RecedingHorizonPlanner:
         self.sensor = sensor
         self.config = config or RhcConfig()
         c = self.config
+        if c.pointing != "fixed" and sensor.camera.gimbal is None:
+            raise ValueError(
+                f"RhcConfig.pointing {c.pointing!r} needs a camera with a gimbal "
+                "([camera.gimbal]); this sensor's camera has none"
+            )
+        self.gimbal = None  # the pointed gimbal's model (pointing "look-at", "planned")
+        if c.pointing != "fixed":
+            self.gimbal = GimbalPlanModel.of(sensor, c.gimbal_rate_dps, c.pointing == "planned")
         self.candidates = candidate_controls(platform.u_max, c.n_u, c.n_c, c.horizon_steps)
         self._estimator = get_estimator(c.estimator)  # faithful mode; fast mode batches it
 
@@ -230,7 +273,9 @@ class RecedingHorizonPlanner:
         still runs. ``Plan.evaluated`` records all of it."""
         cfg = self.config
         controls = self.candidates
-        ev = self.evaluate(state, positions, log_weights, controls, rng, cfg.n_samples, stop)
+        x0, lw0 = _inputs(positions, log_weights)
+        looks, offsets = self.looks(state, x0, lw0, controls)
+        ev = self._score(x0, lw0, controls, looks, rng, cfg.n_samples, stop)
         batches_dropped, samples_skipped = 0, 0
         if cfg.adaptive:
             while ev.costs.shape[1] < cfg.max_samples and not separated(ev.costs):
@@ -240,7 +285,7 @@ class RecedingHorizonPlanner:
                 if not ev.complete or (stop is not None and stop()):
                     samples_skipped = cfg.max_samples - ev.costs.shape[1]
                     break
-                extra = self.evaluate(state, positions, log_weights, controls, rng, more, stop)
+                extra = self._score(x0, lw0, controls, looks, rng, more, stop)
                 if not extra.complete:
                     batches_dropped = 1
                     samples_skipped = cfg.max_samples - ev.costs.shape[1]
@@ -265,6 +310,10 @@ class RecedingHorizonPlanner:
         p_detect = ev.detected.mean(axis=1)
         if ev.evaluated is not None:
             p_detect = np.where(done, p_detect, np.nan)  # candidates not reached: unknown
+        gimbal = None
+        if looks.gimbal_pitch is not None and looks.gimbal_yaw is not None:
+            last = slice(cfg.frames_per_step - 1, None, cfg.frames_per_step)
+            gimbal = np.stack([looks.gimbal_pitch[:, last], looks.gimbal_yaw[:, last]], axis=-1)
         return Plan(
             controls,
             best,
@@ -277,6 +326,8 @@ class RecedingHorizonPlanner:
             ev.costs,
             predictive,
             record,
+            offsets if cfg.pointing == "planned" else None,
+            gimbal,
         )
 
     def _evaluated(
@@ -389,6 +440,7 @@ class RecedingHorizonPlanner:
             state.altitude_m,
             cfg.dt_s,
             self.platform.u_max,
+            None if self.gimbal is None else self.gimbal.view(state.altitude_m),
         )
 
     def evaluate(
@@ -403,12 +455,38 @@ class RecedingHorizonPlanner:
     ) -> Evaluation:
         """Sampled horizon costs of the control sequences ``controls`` (C, T); ``stop`` (a
         deadline) may cut it short (``Evaluation.horizon_steps`` / ``evaluated``)."""
-        cfg = self.config
         controls = self.platform.clip(np.atleast_2d(controls))
-        x0 = np.asarray(positions, float).reshape(-1, 2)
-        lw0 = normalize_log_weights(np.asarray(log_weights, float))
+        x0, lw0 = _inputs(positions, log_weights)
+        looks, _ = self.looks(state, x0, lw0, controls)
+        return self._score(x0, lw0, controls, looks, rng, n_samples, stop)
+
+    def looks(
+        self, state: PlatformState, x0: np.ndarray, lw0: np.ndarray, controls: np.ndarray
+    ) -> tuple[Rollout, np.ndarray | None]:
+        """The camera's looks along ``controls`` (C, T): ``frames_per_step`` poses per step (the
+        last at the step's end), with the pointed gimbal's attitudes unless the camera is fixed,
+        and the planned aim offsets (C, T, 2) (None for the fixed camera)."""
+        cfg = self.config
         kl = cfg.frames_per_step
         looks = self.platform.rollout(state, np.repeat(controls, kl, axis=1), cfg.dt_s / kl)
+        if self.gimbal is None:
+            return looks, None
+        w = np.exp(lw0)
+        return self.gimbal.point(state, x0, w, looks, kl, cfg.dt_s, self.motion, self.sensor)
+
+    def _score(
+        self,
+        x0: np.ndarray,
+        lw0: np.ndarray,
+        controls: np.ndarray,
+        looks: Rollout,
+        rng: np.random.Generator,
+        n_samples: int,
+        stop: Callable[[], bool] | None = None,
+    ) -> Evaluation:
+        """The sampled costs of ``controls`` flown as ``looks`` (``looks``), faithful or fast."""
+        cfg = self.config
+        kl = cfg.frames_per_step
         if cfg.mode == "faithful":
             return evaluate_faithful(
                 x0,
@@ -440,3 +518,9 @@ class RecedingHorizonPlanner:
             COLUMN_ESTIMATORS[cfg.estimator],
             stop,
         )
+
+
+def _inputs(positions: np.ndarray, log_weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The particles (N, 2) and their normalised log-weights (N,) as the scoring takes them."""
+    x0 = np.asarray(positions, float).reshape(-1, 2)
+    return x0, normalize_log_weights(np.asarray(log_weights, float))

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from camera.geometry import CameraModel
+from camera.pointing import GimbalLimits
 from companion.planning.platform import Rollout
 from companion.planning.scoring import cost_statistics
 from companion.planning.terminal import time_to_view
@@ -79,10 +80,12 @@ def soonest_in_view(
     altitude_m: float,
     dt: float,
     u_max: float,
+    gimbal: tuple[GimbalLimits, float] | None = None,
 ) -> int:
     """The ``tied`` candidate from whose end state the base policy brings the predicted target
     ``track`` (``terminal.predicted_track``) into the footprint in the fewest steps, then the one
-    ending nearest the track's first point."""
+    ending nearest the track's first point; ``gimbal`` (limits, reach m): a look-at gimbal's
+    camera (``terminal.time_to_view``)."""
     ti = np.flatnonzero(tied)
     end = _end_points(rollout, ti)
     seconds = time_to_view(
@@ -95,6 +98,7 @@ def soonest_in_view(
         track,
         dt,
         u_max,
+        gimbal=gimbal,
     )
     aim = track[0]
     order = np.lexsort((np.linalg.norm(end - aim, axis=1), seconds))

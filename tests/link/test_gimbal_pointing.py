@@ -80,3 +80,21 @@ def test_look_at_aims_at_the_mass_within_reach_and_else_at_the_whole_cloud():
     assert aim_point(pts, w, uav, 50.0) == pytest.approx(w @ pts / w.sum())
     # a tracked target (all mass near): the estimate's mean
     assert aim_point(near, w[:2], uav, 300.0) == pytest.approx(w[:2] @ near / 0.4)
+
+
+def test_planned_pointing_aims_at_the_estimate_moved_by_the_plans_offset(link_and_peer):
+    """gimbal_policy planned: the command looks at the aim point plus the plan's offset."""
+    link, peer = link_and_peer
+    t = until(link.poses.latest_time)
+    sample = link.poses.sample(t)
+    uav, heading = sample.pose.position_ned, sample.pose.yaw
+    ahead = np.array([math.cos(heading), math.sin(heading)])
+    left = np.array([math.sin(heading), -math.cos(heading)])
+    mean = uav[:2] + 150.0 * ahead
+    pointing = LookAtPointing(link, _camera(), rate_dps=500.0, hz=5.0)
+    ps = ParticleSet.equally_weighted(mean + np.zeros((50, 2)))
+    assert not pointing.step(t, False, lambda: ps, 150.0 * left)  # advisory: nothing
+    assert pointing.step(t, True, lambda: ps, 150.0 * left)  # the plan: look 150 m left of it
+    m = until(lambda: peer.last.get("GIMBAL_MANAGER_SET_PITCHYAW"))
+    assert m.yaw == pytest.approx(-math.pi / 4, abs=0.02)  # 45 deg left, not straight ahead
+    assert m.pitch == pytest.approx(-math.atan2(-uav[2], 150.0 * math.sqrt(2.0)), abs=0.02)

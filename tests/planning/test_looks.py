@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from camera.geometry import CameraModel, Pose
+from camera.gimbal import GimbalSpec
+from companion.planning.gimbal_model import GimbalPlanModel
 from companion.planning.looks import LookBatch, looks_log_likelihood
 from companion.planning.platform import CoordinatedTurn, PlatformState
 from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
@@ -172,25 +174,34 @@ def test_frames_per_step_is_validated():
     [
         {},
         {"detection_range_m": (120.0, 260.0)},
+        # the gimbal's footprint reaches past the detection range: P_miss 1 inside it
+        {"detection_range_m": (100.0, 215.0)},
         {"attitude_sigma_rad": 0.02},
         {"false_alarm_prob": 0.2},
         {"false_alarm_prob": 0.05, "detection_range_m": (120.0, 260.0)},
     ],
 )
-@pytest.mark.parametrize("stabilise", ["none", "level"])
+@pytest.mark.parametrize("stabilise", ["none", "level", "gimbal"])
 def test_batched_looks_equal_the_reference(kwargs, stabilise):
     """The batched looks (array geometry, Gaussian sums as matrix products) give the reference's
-    observations, empties and log-likelihoods for every candidate of a step."""
-    cam = CameraModel(640, 480, hfov_rad=math.radians(30.0), stabilise=stabilise)
+    observations, empties and log-likelihoods for every candidate of a step; "gimbal": on a
+    gimbal camera pointed at a cloud off to the side (``RhcConfig.pointing`` look-at)."""
+    gimbal = GimbalSpec() if stabilise == "gimbal" else None
+    level = "none" if gimbal else stabilise
+    cam = CameraModel(640, 480, hfov_rad=math.radians(30.0), stabilise=level, gimbal=gimbal)
     sensor = CameraSensor(cam, **kwargs)
     assert LookBatch.supported(sensor)
     rng = np.random.default_rng(11)
-    x = rng.normal([35.0, 5.0], [15.0, 15.0], (400, 2))
+    centre = [35.0, 5.0] if gimbal is None else [60.0, 140.0]
+    x = rng.normal(centre, [15.0, 15.0], (400, 2))
     w = rng.random((16, 400))
     w /= w.sum(axis=1, keepdims=True)
     controls = np.array([[0.2, 0.2], [0.0, 0.0], [-0.15, 0.1]])
     kl = 5
     looks = PLATFORM.rollout(STATE, np.repeat(controls, kl, axis=1), 1.0 / kl)
+    if gimbal is not None:
+        model = GimbalPlanModel.of(sensor, 30.0, planned=False)
+        looks, _ = model.point(STATE, x, np.full(400, 1 / 400), looks, kl, 1.0, MOTION, sensor)
     uniforms = rng.random((16, kl, N_UNIFORMS))
     uniforms[:, 1:, 0] = uniforms[:, :1, 0]
     normals = rng.standard_normal((16, kl, 2))
