@@ -10,6 +10,9 @@ initial attitude (the sim's neutral; a retracted gimbal reports the RETRACT flag
 Motion (``update``, once per autopilot tick): each axis moves toward its target with a first-order
 lag (``time_constant_s``), its rate clipped to the axis's rate limit, its angle to the axis's
 limits. The attitude after the tick is the attitude at the exposure of the frames of that tick.
+A yaw range that covers the whole circle (-180..180 deg) is a continuous axis (a slip ring): it
+turns the short way across the tail, as the companion's ``camera.pointing.GimbalLimits`` takes
+it; a narrower range has end stops and goes round the other way.
 """
 
 from __future__ import annotations
@@ -43,7 +46,14 @@ class SimGimbal:
 
     def __init__(self, spec: GimbalSpec) -> None:
         self.spec = spec
+        self.full_yaw = spec.yaw_max_rad - spec.yaw_min_rad >= 2.0 * math.pi - 1e-6  # no stops
         self.reset(0.0)
+
+    def _limit_yaw(self, yaw: float) -> float:
+        """A yaw inside the axis: wrapped on a continuous one, else held at its end stops."""
+        if self.full_yaw:
+            return wrap_pi(yaw)
+        return min(max(yaw, self.spec.yaw_min_rad), self.spec.yaw_max_rad)
 
     def reset(self, vehicle_yaw: float) -> None:
         """Back to the initial attitude (and mode, no one in control) at a vehicle heading."""
@@ -103,10 +113,11 @@ class SimGimbal:
         self.pitch = spec.clamp_pitch(
             old_pitch + self._step(goal_pitch - old_pitch, spec.pitch_rate_max_rad_s, dt)
         )
-        yaw = old_yaw + self._step(goal_yaw - old_yaw, spec.yaw_rate_max_rad_s, dt)
-        self.yaw = min(max(yaw, spec.yaw_min_rad), spec.yaw_max_rad)
+        error = wrap_pi(goal_yaw - old_yaw) if self.full_yaw else goal_yaw - old_yaw
+        self.yaw = self._limit_yaw(old_yaw + self._step(error, spec.yaw_rate_max_rad_s, dt))
         self.pitch_rate = (self.pitch - old_pitch) / dt
-        self.yaw_rate = (self.yaw - old_yaw) / dt
+        moved = self.yaw - old_yaw
+        self.yaw_rate = (wrap_pi(moved) if self.full_yaw else moved) / dt
         self.vehicle_yaw_rate = vehicle_yaw_rate
 
     def _goal(self, dt: float, vehicle_yaw: float, vehicle_yaw_rate: float) -> tuple[float, float]:
@@ -116,10 +127,10 @@ class SimGimbal:
             yaw_rate = t.yaw - vehicle_yaw_rate if t.yaw_in_earth_frame else t.yaw
             goal = self._rate_goal
             goal[0] = spec.clamp_pitch(goal[0] + t.pitch * dt)
-            goal[1] = min(max(goal[1] + yaw_rate * dt, spec.yaw_min_rad), spec.yaw_max_rad)
+            goal[1] = self._limit_yaw(goal[1] + yaw_rate * dt)
             return goal[0], goal[1]
         yaw = wrap_pi(t.yaw - vehicle_yaw) if t.yaw_in_earth_frame else t.yaw
-        return spec.clamp_pitch(t.pitch), min(max(yaw, spec.yaw_min_rad), spec.yaw_max_rad)
+        return spec.clamp_pitch(t.pitch), self._limit_yaw(yaw)
 
     def _step(self, error: float, rate_max: float, dt: float) -> float:
         """One tick's move toward the goal: first-order lag, rate-limited, never past the goal."""

@@ -95,6 +95,30 @@ def test_earth_frame_yaw_holds_north_while_the_vehicle_turns() -> None:
     assert g.yaw == pytest.approx(0.0, abs=1e-3)
 
 
+def test_a_full_circle_yaw_turns_the_short_way_across_the_tail_and_end_stops_the_long_way():
+    """-180..180 deg is a continuous axis (as the companion's GimbalLimits.full_yaw takes it):
+    from 170 to -170 deg it turns 20 deg through the tail; with end stops at +-175 it turns
+    340 deg through the nose."""
+    start = GimbalAttitude(-1.0, math.radians(170.0))
+    rates = (SPEC.pitch_rate_max_rad_s, math.radians(60.0), 0.0, start)
+    full = GimbalSpec(SPEC.pitch_min_rad, SPEC.pitch_max_rad, -math.pi, math.pi, *rates)
+    stops = GimbalSpec(
+        SPEC.pitch_min_rad, SPEC.pitch_max_rad, math.radians(-175.0), math.radians(175.0), *rates
+    )
+    for spec, turned_deg in ((full, 20.0), (stops, 340.0)):
+        g = SimGimbal(spec)
+        g.set_angle_target(-1.0, math.radians(-170.0), False)
+        yaws = np.array([yaw for _, yaw in run(g, turned_deg / 60.0 + 0.1)])
+        assert math.degrees(yaws[-1]) == pytest.approx(-170.0, abs=0.01)
+        steps = np.abs(np.diff(np.unwrap(np.concatenate([[math.radians(170.0)], yaws]))))
+        assert math.degrees(steps.sum()) == pytest.approx(turned_deg, abs=0.5)
+        assert steps.max() <= math.radians(60.0) * DT + 1e-9  # the rate limit, across the tail too
+    half_way = SimGimbal(full)
+    half_way.set_angle_target(-1.0, math.radians(-170.0), False)
+    run(half_way, 10.0 / 60.0)
+    assert abs(math.degrees(half_way.yaw)) == pytest.approx(180.0, abs=0.6)  # across the tail
+
+
 def test_rate_target_turns_then_stops_at_the_limit() -> None:
     g = SimGimbal(SPEC)
     g.set_rate_target(math.radians(20.0), math.radians(-30.0), False)
