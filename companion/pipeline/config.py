@@ -144,8 +144,9 @@ PLANNER_FIELDS = (
         "mass",
         choices=TIE_BREAKS,
         doc="among candidates tied within their 3-sigma bounds, take the one ending nearest the "
-        "predicted target (distance), or the one from whose end a base policy sees it soonest "
-        "(intercept); none: the paper's plain argmin",
+        "predicted target (distance), the one from whose end a base policy sees it soonest "
+        "(intercept), or the one with the most predicted mass soon in reach (mass); none: the "
+        "paper's plain argmin",
     ),
     Field("u_max_rad_s", float, 0.2, lo=0.01, hi=1.0, doc="turn-rate limit"),
     Field("gain_per_s", float, 0.5, lo=0.0, lo_open=True, hi=10.0, doc="proportional gain"),
