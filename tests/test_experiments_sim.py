@@ -386,6 +386,12 @@ def test_cli_sim3_sensor_option_and_approach_json(tmp_path):
         ("sim3-passes", ["--prior-m", "10,-1"], "--prior-m"),
         ("sim3-passes", ["--hfov-deg", "0"], "--hfov-deg"),
         ("sim3-passes", ["--seeds", "1"], "--seeds"),
+        ("sim3", ["--camera", "tilted"], "--camera"),
+        ("sim4", ["--camera", "gimbals"], "--camera"),
+        ("sim3-passes", ["--camera", "pan"], "--camera"),
+        ("sim4", ["--pointing", "planned"], "--pointing"),
+        ("sim3", ["--camera", "gimbal", "--pointing", "nowhere"], "--pointing"),
+        ("compare", ["/nonexistent/a.json", "/nonexistent/b.json"], "a.json"),
     ],
 )
 def test_cli_errors_are_one_line_exit_2(experiment, argv, needle):

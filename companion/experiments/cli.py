@@ -5,10 +5,15 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from companion.experiments import kalman, passes
+from companion.experiments import compare, kalman, passes
 from companion.experiments.sim_cli import SIM_EXPERIMENTS
 
-EXPERIMENTS: list[Callable[[Any], None]] = [kalman.register, *SIM_EXPERIMENTS, passes.register]
+EXPERIMENTS: list[Callable[[Any], None]] = [
+    kalman.register,
+    *SIM_EXPERIMENTS,
+    passes.register,
+    compare.register,
+]
 
 
 def add_parser(subparsers: Any) -> None:

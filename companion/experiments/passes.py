@@ -25,8 +25,9 @@ from typing import Any
 
 import numpy as np
 
+from companion.experiments.camera_modes import CameraSetup, add_camera_flags
 from companion.experiments.sim import ControllerSpec, paper_specs
-from companion.experiments.sim_runner import run_one
+from companion.experiments.sim_runner import camera_record, run_one
 from companion.experiments.stats import RunLog, paired_difference
 from infotrack.config import UserError
 from infotrack.plotting import pyplot
@@ -46,6 +47,7 @@ class PassStudy:
     duration_s: float | None = None  # the scenario's (60 s)
     n_particles: int = 500
     measurement: str = "azimuth"
+    camera: str = "fixed"  # ``--camera``: fixed (the paper's), level or gimbal (look-at)
 
     def overrides(self, offset_m: float) -> dict[str, dict[str, Any]]:
         return {
@@ -63,6 +65,7 @@ def run_passes(
         prior_half_extent_m=study.prior_half_extent_m,
         approach_metrics=False,
     )
+    camera = CameraSetup(study.camera)
     passes: dict[str, Any] = {}
     logs: dict[str, list[RunLog]] = {}
     for d in study.offsets_m:
@@ -75,6 +78,7 @@ def run_passes(
                 n_particles=study.n_particles,
                 duration_s=study.duration_s,
                 scenario_overrides=study.overrides(d),
+                camera=camera,
             )
             per_seed.append(
                 {
@@ -113,6 +117,8 @@ def run_passes(
         "paired_vs_reference": paired,  # offset minus reference, per seed
         "best_offset_m": best["offset_m"],
     }
+    if camera.mode != "fixed":
+        result["camera"] = camera_record(spec.scenario, camera, study.overrides(0.0))
     return result, logs
 
 
@@ -193,7 +199,9 @@ def pass_outputs(args: argparse.Namespace) -> dict[str, Any]:
         raise UserError(f"--hfov-deg: must be in [1, 150], got {args.hfov_deg}")
     if args.duration_s is not None and not args.duration_s > 0:
         raise UserError(f"--duration-s: must be > 0, got {args.duration_s}")
-    study = PassStudy(offsets, args.hfov_deg, prior, args.duration_s, args.particles, args.sensor)
+    study = PassStudy(
+        offsets, args.hfov_deg, prior, args.duration_s, args.particles, args.sensor, args.camera
+    )
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     result, logs = run_passes(study, seeds)
     if args.json is not None:
@@ -237,6 +245,7 @@ def register(sub: Any) -> None:
     p.add_argument("--particles", type=int, default=500, help="particles (Table 2: 500)")
     p.add_argument("--sensor", choices=("azimuth", "bearing2"), default="azimuth", help="as sim3's")
     p.add_argument("--duration-s", type=float, default=None, help="override the 60 s duration")
+    add_camera_flags(p, pointing=False)  # no planner here
     p.add_argument("--json", type=Path, help="write the result JSON here")
     p.add_argument("--plot", type=Path, help="write the figure (PNG) here")
     p.add_argument("--out", type=Path, help="run directory: summary.json and the figure")

@@ -10,13 +10,14 @@ import json
 from pathlib import Path
 from typing import Any
 
+from companion.experiments.camera_modes import add_camera_flags, camera_setup
 from companion.experiments.sim import paper_specs
 from companion.experiments.sim_plots import (
     calibration_path,
     plot_calibration_figure,
     plot_experiment,
 )
-from companion.experiments.sim_runner import run_experiment
+from companion.experiments.sim_runner import camera_record, run_experiment
 from companion.planning.options import PLANNER_ESTIMATORS
 from companion.tracking.entropy import ESTIMATORS
 from infotrack.config import UserError
@@ -50,6 +51,7 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
         args.entropy,
     )[name]
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    camera = camera_setup(args)
     log_fh = None
     if args.out is not None:
         try:
@@ -72,6 +74,7 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
             duration_s=args.duration_s,
             on_step=on_step,
             road_prior=args.prior == "road",
+            camera=camera,
         )
     finally:
         if log_fh is not None:
@@ -98,6 +101,7 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
                 "duration_s": args.duration_s,
                 "prior": args.prior,
                 "measurement": spec.measurement,
+                "camera": camera_record(spec.scenario, camera),
                 "controllers": [
                     {
                         "name": c.name,
@@ -181,6 +185,8 @@ def _register(name: str, help_text: str) -> Any:
                 "(18)'s scalar, the default) or bearing2 (two angles in the camera frame, as "
                 "sim2/sim4)",
             )
+        if name in ("sim3", "sim4"):
+            add_camera_flags(p)
         if name == "sim4":
             p.add_argument(
                 "--fidelity",

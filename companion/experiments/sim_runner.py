@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.experiments.camera_modes import CameraSetup, LookAtMount
 from companion.experiments.sim import ControllerSpec, ExperimentSpec
 from companion.experiments.stats import (
     APPROACH_METRICS,
@@ -30,6 +31,7 @@ from companion.experiments.stats import (
     pooled_calibration,
     run_metrics,
 )
+from companion.planning.aim import aim_point, reach_m
 from companion.planning.platform import CoordinatedTurn, PlatformState, bank_angle
 from companion.planning.proportional import ProportionalController
 from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
@@ -42,22 +44,27 @@ from infotrack.config import UserError
 GUIDED = 15
 U_MAX = 0.2  # Table 2
 SNAPSHOTS = {"sim2": (6, 18, 34), "sim3": (), "sim4": (4, 20, 40)}
+FIXED = CameraSetup()  # the paper's camera
 
 
-def _scenario_for(
+def scenario_for(
     name: str,
     fidelity: str,
     duration_s: float | None,
     overrides: dict[str, dict[str, Any]] | None = None,
+    camera: CameraSetup = FIXED,
 ) -> Any:
     """The bundled scenario set up for a lockstep run; ``overrides``: section -> keys replaced
-    (for example ``{"initial": {"east_m": 20.0}}``), validated as the scenario file's own."""
+    (for example ``{"initial": {"east_m": 20.0}}``), validated as the scenario file's own;
+    ``camera``: the ``--camera`` mode's ``[camera]`` keys, set after the overrides."""
     from flightsim.scenario import load_scenario, scenario_from_dict
 
     base = load_scenario(name)
     raw = copy.deepcopy(base.raw)
     for section, keys in (overrides or {}).items():
         raw.setdefault(section, {}).update(keys)
+    cam = raw.setdefault("camera", {})
+    cam.update(camera.camera_keys(cam))
     if fidelity != "full":  # the paper's sensor: one look per control step
         raw.setdefault("camera", {})["rate_hz"] = 1.0 / float(raw["rates"]["control_dt_s"])
     raw.setdefault("aircraft", {})["vehicle"] = "jsbsim" if fidelity == "full" else "kinematic"
@@ -130,6 +137,15 @@ def model_azimuth(
     return wrap_angle(az + sensor.sigma * normal)
 
 
+def in_detection_range(sensor: CameraSensor, pose: Any, target_ne: np.ndarray, u: float) -> bool:
+    """Whether a detection the simulator's eq. (18) draw made (with 1 - P_miss in the footprint)
+    survives the sensor's detection range at the target's slant range: kept with probability
+    (1 - P_miss(r)) / (1 - P_miss) for the uniform draw ``u``, so the truth detects with the
+    tracker's own ramp."""
+    p_miss = float(np.asarray(sensor.at(pose).miss_probability(target_ne[None, :])).reshape(-1)[0])
+    return u < (1.0 - p_miss) / (1.0 - sensor.p_miss)
+
+
 def run_one(
     spec: ExperimentSpec,
     controller: ControllerSpec,
@@ -141,17 +157,23 @@ def run_one(
     snapshot_steps: tuple[int, ...] = (),
     road_prior: bool = False,
     scenario_overrides: dict[str, dict[str, Any]] | None = None,
+    camera: CameraSetup = FIXED,
 ) -> tuple[RunLog, dict[str, Any]]:
     """One seeded run of one controller; returns the step log and its metrics. ``road_prior``:
     the prior box restricted to the road corridor (the scenario's target is a road vehicle);
-    ``scenario_overrides``: see ``_scenario_for``."""
+    ``scenario_overrides``: see ``scenario_for``; ``camera``: the ``--camera`` mode (the gimbal:
+    pointed by a ``LookAtMount`` at the filter's aim point, the planner modelling it with
+    ``camera.pointing``, detections limited by the camera's detection range)."""
     from flightsim.sim import Simulation
 
-    scenario = _scenario_for(spec.scenario, fidelity, duration_s, scenario_overrides)
+    scenario = scenario_for(spec.scenario, fidelity, duration_s, scenario_overrides, camera)
     dt = float(scenario.rates.control_dt_s)
     camera_kind = "rendered" if fidelity == "full" else "model"
     vehicle_kind = "jsbsim" if fidelity == "full" else "kinematic"
     sim = Simulation(scenario, vehicle=vehicle_kind, camera=camera_kind)
+    mount = None
+    if camera.gimbal:  # the frames' poses carry the attitude the mount has at their exposure
+        mount = sim.gimbal = LookAtMount(sim.gimbal, camera.rate_dps)
     sim.reset(seed)
     if not sim.autopilot.set_mode(GUIDED):
         raise UserError("the simulator refused GUIDED mode")
@@ -160,11 +182,15 @@ def run_one(
     # spawning a 4th child leaves the first three as they were with spawn(3)
     pf_ss, plan_ss, prior_ss, obs_ss = ss.spawn(4)
     obs_rng = np.random.default_rng(obs_ss)  # azimuth noise of the truth's detections
+    detection_range = camera.range_for(scenario.raw["camera"])
+    # the truth's detection ramp with slant range (a 5th child: the first four unchanged)
+    range_rng = None if detection_range is None else np.random.default_rng(ss.spawn(1)[0])
     motion = _motion_for(scenario, sim)
     sensor = CameraSensor(
         scenario.camera,
         scenario.sensor.p_miss,
         scenario.sensor.bearing_sigma_rad,
+        detection_range_m=detection_range,
         measurement=spec.measurement,
     )
     half = np.asarray(spec.prior_half_extent_m, float)
@@ -192,6 +218,10 @@ def run_one(
         rhc = controller.rhc
         if looks != rhc.frames_per_step and fidelity == "full":
             rhc = dataclasses.replace(rhc, frames_per_step=looks)
+        if camera.gimbal:
+            rhc = dataclasses.replace(
+                rhc, pointing=camera.pointing, gimbal_rate_dps=camera.rate_dps
+            )
         planner = RecedingHorizonPlanner(platform, motion, sensor, rhc)
     prop = ProportionalController(controller.gain_per_s, U_MAX)
     predictor = None
@@ -224,15 +254,22 @@ def run_one(
             float(vs.yaw),
             float(vs.airspeed_mps),
             float(vs.altitude_m),
+            None if mount is None else mount.angles,
         )
         log.state_before.append([state.north_m, state.east_m, state.yaw])
         ps = pf.particles
+        if mount is not None:  # where the gimbal looks during this step
+            reach = reach_m(state.altitude_m, detection_range)
+            uav_ne = np.array([state.north_m, state.east_m])
+            mount.aim_ne = aim_point(ps.positions, ps.weights(), uav_ne, reach)
         pred_cost, pred_bound = math.nan, math.nan
         pred_samples = None
         plan = None
         if planner is not None:
             plan = planner.plan(state, ps.positions, ps.log_weights, plan_rng)
             u = plan.u
+            if mount is not None and plan.pointing is not None:  # "planned": its first offset
+                mount.aim_ne = mount.aim_ne + np.asarray(plan.pointing[plan.best, 0], float)
             pred_cost, pred_bound = (
                 float(plan.cost_mean[plan.best]),
                 float(plan.cost_bound[plan.best]),
@@ -258,7 +295,7 @@ def run_one(
             snap: dict[str, Any] = {
                 "step": k,
                 "uav_ne": [state.north_m, state.east_m],
-                "footprint": scenario.camera.footprint(vs.pose()).polygon.tolist(),
+                "footprint": scenario.camera.footprint(sim.camera_pose()).polygon.tolist(),
                 "target_ne": sim.target_truth().position_ne.tolist(),
                 "particles": ps.positions.tolist(),
                 "weights": ps.weights().tolist(),
@@ -289,16 +326,23 @@ def run_one(
         if detector is None and res.frames:
             frame = res.frames[-1]
             pose = frame.pose
+            detections = frame.detections
+            if range_rng is not None and not in_detection_range(
+                sensor, pose, sim.target_truth(frame.time_s).position_ne, range_rng.random()
+            ):
+                detections = []
             if spec.measurement == "azimuth":
                 # detected or not from the simulator's eq. (18) draw (footprint, P_miss); the
                 # azimuth noise from the run's own seeded stream, one draw per frame, seen or not
                 normal = float(obs_rng.standard_normal())
-                if frame.detections:
+                if detections:
                     target_ne = sim.target_truth(frame.time_s).position_ne
                     z = model_azimuth(sensor, pose, target_ne, normal)
-            elif frame.detections:
-                z = np.asarray(frame.detections[0], float)
+            elif detections:
+                z = np.asarray(detections[0], float)
             pf.update(sensor.at(pose), z)
+        if pose.gimbal is not None:
+            log.gimbal.append([pose.gimbal.pitch, pose.gimbal.yaw_vehicle(pose.yaw)])
         truth = res.truth.position_ne
         log.time_s.append(float(res.time_s))
         log.uav_ne.append([float(pose.position_ned[0]), float(pose.position_ned[1])])
@@ -360,8 +404,10 @@ def run_experiment(
     duration_s: float | None = None,
     on_step: Any = None,
     road_prior: bool = False,
+    camera: CameraSetup = FIXED,
 ) -> tuple[dict[str, Any], dict[str, list[RunLog]]]:
-    """Every controller on every seed (paired: same seeds); the issue's JSON and the logs."""
+    """Every controller on every seed (paired: same seeds); the issue's JSON and the logs. A
+    camera other than the paper's fixed one is recorded as the JSON's ``camera``."""
     logs: dict[str, list[RunLog]] = {}
     controllers: dict[str, Any] = {}
     for ctrl in spec.controllers:
@@ -376,6 +422,7 @@ def run_experiment(
                 duration_s=duration_s,
                 snapshot_steps=SNAPSHOTS.get(spec.name, ()) if i == 0 else (),
                 road_prior=road_prior,
+                camera=camera,
             )
             if on_step is not None:
                 for k in range(len(log.time_s)):
@@ -410,4 +457,14 @@ def run_experiment(
             )
             for m in APPROACH_METRICS
         }
+    if camera.mode != FIXED.mode:
+        out["camera"] = camera_record(spec.scenario, camera)
     return out, logs
+
+
+def camera_record(
+    scenario: str, camera: CameraSetup, overrides: dict[str, dict[str, Any]] | None = None
+) -> dict[str, Any]:
+    """``CameraSetup.record`` for the bundled ``scenario``'s camera (after ``overrides``)."""
+    raw = scenario_for(scenario, "paper", None, overrides, camera).raw
+    return camera.record(raw["camera"])

@@ -57,8 +57,12 @@ class RunLog:
     state_before: list[list[float]] = field(default_factory=list)
     # the horizon (in control steps) that predicted_cost sums over (None: no predictions)
     predicted_horizon_steps: int | None = None
+    # (pitch from the horizon, yaw from the heading) radians of the gimbal at each step's frame
+    # (empty: a camera without a gimbal; then not in step_dict)
+    gimbal: list[list[float]] = field(default_factory=list)
 
     def step_dict(self, k: int) -> dict[str, Any]:
+        extra = {"gimbal": self.gimbal[k]} if k < len(self.gimbal) else {}
         return {
             "time_s": self.time_s[k],
             "uav_ne": self.uav_ne[k],
@@ -73,6 +77,7 @@ class RunLog:
             "predicted_samples": (
                 self.predicted_samples[k] if k < len(self.predicted_samples) else None
             ),
+            **extra,
         }
 
 
