@@ -6,11 +6,11 @@ that points the gimballed one.
 - ``level``: the same camera on a levelling mount (``[camera] stabilise = "level"``: roll and
   pitch removed, the nadir footprint stays under the aircraft).
 - ``gimbal``: the camera on a two-axis gimbal (``GIMBAL_TABLE``) that looks at the filter's aim
-  point (``planning.aim.aim_point``, the particle mass within the camera's reach). A camera that
-  can look to the horizon needs a range limit, so this mode adds the tracker's detection range
-  (the p_miss ramp with slant range, ``tracking.camera_sensor``), the same ramp thins the
-  simulator's eq. (18) detections (the truth and the filter's model agree), and the footprint is
-  cut at the range where detection has fallen to 0.
+  point (``planning.aim.aim_point``, the densest part of the particle mass within the camera's
+  reach). A camera that can look to the horizon needs a range limit, so this mode adds the
+  tracker's detection range (the p_miss ramp with slant range, ``tracking.camera_sensor``), the
+  same ramp thins the simulator's eq. (18) detections (the truth and the filter's model agree),
+  and the footprint is cut at the range where detection has fallen to 0.
 
 The gimbal (a small belly-mounted pan-tilt, ``GIMBAL_TABLE``): pitch -90 (down) .. 0 deg (the
 horizon; the fuselage is above it), yaw +-170 deg from the nose (end stops, no slip ring: the

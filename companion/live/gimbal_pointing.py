@@ -5,7 +5,8 @@ the link's pose history), and while engaged the gimbal is pointed at the estimat
 offset for the current step (``"planned"``: ``RhcConfig.pointing``), rate limited. Advisory mode
 commands no gimbal.
 
-Where it aims is ``companion.planning.aim``: the particle mass within the camera's reach."""
+Where it aims is ``companion.planning.aim``: the densest part of the particle mass within the
+camera's reach."""
 
 from __future__ import annotations
 

@@ -7,16 +7,16 @@ camera has along a candidate's rollout when the live pointing policy steers it.
 over the candidates and tested equal to it), starting from ``PlatformState.gimbal`` at plan time
 (None: at the first look's look-at angles).
 
-The aim point of a look is ``planning.aim.aim_point`` (the particle mass within reach of the
-look's own position) of the particles predicted to the look's time without observations, with
-the plan-start weights: the live policy aims at the filter's current (predicted) cloud, so a
-moving target's aim moves with it over the horizon. The cloud is predicted without noise (each
-particle moves to the weighted mean of its motion components), so that the attitudes are a
-function of the plan's inputs alone: the faithful and the fast search, the predictive runs and
-the lockstep experiments' re-evaluations see the same camera, and no random number is drawn.
-It is computed at the step ends and interpolated linearly for the looks in between. Not
-modelled: the filter's updates within the horizon (the aim of a sampled sequence after a
-detection or a miss would be per sample, one camera pose per sample instead of per candidate).
+The aim point of a look is ``planning.aim.aim_point`` (the densest part of the particle mass within
+reach of the look's own position) of the particles predicted to the look's time without
+observations, with the plan-start weights: the live policy aims at the filter's current (predicted)
+cloud, so a moving target's aim moves with it over the horizon. The cloud is predicted without
+noise (each particle moves to the weighted mean of its motion components), so that the attitudes
+are a function of the plan's inputs alone: the faithful and the fast search, the predictive runs
+and the lockstep experiments' re-evaluations see the same camera, and no random number is drawn. It
+is computed at the step ends and interpolated linearly for the looks in between. Not modelled: the
+filter's updates within the horizon (the aim of a sampled sequence after a detection or a miss
+would be per sample, one camera pose per sample instead of per candidate).
 
 ``planned``: per candidate, an aim offset for each horizon step from ``pointing_offsets`` (the
 aim point itself and one standard deviation either way along the cloud's two principal axes),

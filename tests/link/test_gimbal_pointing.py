@@ -82,6 +82,23 @@ def test_look_at_aims_at_the_mass_within_reach_and_else_at_the_whole_cloud():
     assert aim_point(near, w[:2], uav, 300.0) == pytest.approx(w[:2] @ near / 0.4)
 
 
+def test_look_at_searches_the_densest_mass_not_the_empty_middle():
+    """A spread cloud whose middle is empty (two roads' clusters, a ring that saw-nothing looks
+    hollowed out): look-at aims into the mass, where a look can find the target."""
+    rng = np.random.default_rng(0)
+    uav = np.array([0.0, 0.0])
+    heavy, light = rng.normal([100.0, 0.0], 5.0, (300, 2)), rng.normal([-100.0, 0.0], 5.0, (200, 2))
+    x = np.vstack([heavy, light])
+    aim = aim_point(x, np.ones(len(x)), uav, 300.0)
+    assert np.linalg.norm(aim - heavy.mean(axis=0)) < 2.0  # the heavier cluster, not (20, 0)
+    angle = rng.uniform(0.0, 2.0 * math.pi, 2000)
+    ring = 150.0 * np.column_stack([np.cos(angle), np.sin(angle)])
+    assert 120.0 < np.linalg.norm(aim_point(ring, np.ones(2000), uav, 400.0)) < 160.0  # on it
+    # a tracked target, a cloud smaller than a cell: exactly the estimate's mean
+    tracked = rng.normal([30.0, 40.0], 2.0, (1000, 2))
+    assert aim_point(tracked, np.ones(1000), uav, 150.0) == pytest.approx(tracked.mean(axis=0))
+
+
 def test_planned_pointing_aims_at_the_estimate_moved_by_the_plans_offset(link_and_peer):
     """gimbal_policy planned: the command looks at the aim point plus the plan's offset."""
     link, peer = link_and_peer
