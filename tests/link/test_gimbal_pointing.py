@@ -40,14 +40,21 @@ def test_a_frame_takes_the_gimbal_attitude_of_its_exposure_or_is_not_placed():
     assert bearing == pytest.approx(0.5 + 0.3, abs=1e-6)
 
 
-def test_look_at_is_sent_only_while_engaged_at_its_rate_and_inside_the_limits(link_and_peer):
-    link, peer = link_and_peer
+def _nose_frame(link):
+    """The latest pose's time, the aircraft's NED position and the unit vectors ahead
+    and to the left of its nose on the ground."""
     t = until(link.poses.latest_time)
     sample = link.poses.sample(t)
     uav, heading = sample.pose.position_ned, sample.pose.yaw
-    # the estimate 150 m ahead and 150 m left of the nose, on the ground
     ahead = np.array([math.cos(heading), math.sin(heading)])
     left = np.array([math.sin(heading), -math.cos(heading)])
+    return t, uav, ahead, left
+
+
+def test_look_at_is_sent_only_while_engaged_at_its_rate_and_inside_the_limits(link_and_peer):
+    link, peer = link_and_peer
+    t, uav, ahead, left = _nose_frame(link)
+    # the estimate 150 m ahead and 150 m left of the nose, on the ground
     mean = uav[:2] + 150.0 * ahead + 150.0 * left
     cloud = lambda centre: lambda: ParticleSet.equally_weighted(centre + np.zeros((50, 2)))  # noqa: E731
     link.request_gimbal(ATTITUDE_STATUS_HZ)
@@ -102,11 +109,7 @@ def test_look_at_searches_the_densest_mass_not_the_empty_middle():
 def test_planned_pointing_aims_at_the_estimate_moved_by_the_plans_offset(link_and_peer):
     """gimbal_policy planned: the command looks at the aim point plus the plan's offset."""
     link, peer = link_and_peer
-    t = until(link.poses.latest_time)
-    sample = link.poses.sample(t)
-    uav, heading = sample.pose.position_ned, sample.pose.yaw
-    ahead = np.array([math.cos(heading), math.sin(heading)])
-    left = np.array([math.sin(heading), -math.cos(heading)])
+    t, uav, ahead, left = _nose_frame(link)
     mean = uav[:2] + 150.0 * ahead
     pointing = LookAtPointing(link, _camera(), rate_dps=500.0, hz=5.0)
     ps = ParticleSet.equally_weighted(mean + np.zeros((50, 2)))
