@@ -24,6 +24,7 @@ from companion.planning.scoring import cost_statistics
 from companion.planning.terminal import in_gimbal_view, time_to_view
 from companion.tracking.camera_sensor import CameraSensor
 from companion.tracking.motion import RandomWalk
+from tests.planning.agreement import fast_against_faithful
 
 SPEC = GimbalSpec()  # pitch -90..30 deg, yaw all round
 CAM = CameraModel(640, 480, hfov_rad=math.radians(60.0), gimbal=SPEC)
@@ -248,21 +249,9 @@ def test_fast_agrees_with_faithful_on_the_look_at_gimbal():
     pts = np.random.default_rng(2).normal([120.0, 120.0], 10.0, (150, 2))
     controls = np.array([[0.34] * 3, [0.0] * 3, [-0.34] * 3])
     cfg = {"n_u": 3, "n_c": 3, "horizon_steps": 3, "frames_per_step": 2, "pointing": "look-at"}
-    faithful = RecedingHorizonPlanner(PLATFORM, MOTION, SENSOR, RhcConfig(mode="faithful", **cfg))
-    ev = faithful.evaluate(state, pts, np.zeros(150), controls, np.random.default_rng(3), 40)
-    m_ref, b_ref = cost_statistics(ev.costs)
-    fast = RecedingHorizonPlanner(PLATFORM, MOTION, SENSOR, RhcConfig(**cfg))
-    reps = np.array(
-        [
-            fast.evaluate(
-                state, pts, np.zeros(150), controls, np.random.default_rng(20 + r), 20
-            ).costs.mean(axis=1)
-            for r in range(12)
-        ]
-    )
-    b_fast = 3.0 * reps.std(axis=0) / math.sqrt(len(reps) - 1)
-    assert np.all(np.abs(reps.mean(axis=0) - m_ref) <= b_fast + b_ref)
-    assert ev.detected.mean() > 0.5  # the gimbal sees the target 170 m off
+    a = fast_against_faithful(PLATFORM, MOTION, SENSOR, cfg, state, pts, controls, 40, 12)
+    assert np.all(np.abs(a.m_fast - a.m_ref) <= a.b_fast + a.b_ref)
+    assert a.faithful.detected.mean() > 0.5  # the gimbal sees the target 170 m off
 
 
 @pytest.mark.slow

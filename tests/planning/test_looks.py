@@ -11,11 +11,11 @@ from companion.planning.gimbal_model import GimbalPlanModel
 from companion.planning.looks import LookBatch, looks_log_likelihood
 from companion.planning.platform import CoordinatedTurn, PlatformState
 from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
-from companion.planning.scoring import cost_statistics
 from companion.tracking.camera_sensor import N_UNIFORMS, CameraSensor
 from companion.tracking.filter import ParticleFilter
 from companion.tracking.motion import RandomWalk
 from companion.tracking.particles import ParticleSet, normalize_log_weights
+from tests.planning.agreement import fast_against_faithful
 
 CAM = CameraModel(640, 480, hfov_rad=math.radians(24.0))
 SENSOR = CameraSensor(CAM)
@@ -126,25 +126,13 @@ def _fast_against_faithful(
     straight ahead cheapest."""
     pts = np.random.default_rng(2).normal([45.0, 0.0], [8.0, 8.0], (150, 2))
     controls = np.array([[0.2] * 3, [0.0] * 3, [-0.2] * 3])
-    faithful = RecedingHorizonPlanner(PLATFORM, MOTION, SENSOR, RhcConfig(mode="faithful", **cfg))
-    ev = faithful.evaluate(
-        STATE, pts, np.zeros(150), controls, np.random.default_rng(3), faithful_samples
+    a = fast_against_faithful(
+        PLATFORM, MOTION, SENSOR, cfg, STATE, pts, controls, faithful_samples, replicas
     )
-    m_ref, b_ref = cost_statistics(ev.costs)
-    fast = RecedingHorizonPlanner(PLATFORM, MOTION, SENSOR, RhcConfig(**cfg))
-    reps = np.array(
-        [
-            fast.evaluate(
-                STATE, pts, np.zeros(150), controls, np.random.default_rng(20 + r), 20
-            ).costs.mean(axis=1)
-            for r in range(replicas)
-        ]
-    )
-    assert np.all(np.isfinite(reps))
-    b_fast = 3.0 * reps.std(axis=0) / math.sqrt(len(reps) - 1)
+    assert np.all(np.isfinite(a.replicas))
     slack = per_step * cfg["horizon_steps"]
-    assert np.all(np.abs(reps.mean(axis=0) - m_ref) <= b_fast + b_ref + slack)
-    assert np.argmin(m_ref) == np.argmin(reps.mean(axis=0)) == 1
+    assert np.all(np.abs(a.m_fast - a.m_ref) <= a.b_fast + a.b_ref + slack)
+    assert np.argmin(a.m_ref) == np.argmin(a.m_fast) == 1
 
 
 def test_fast_agrees_with_faithful_with_k_looks():
