@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from camera.gimbal import wrap_pi
+from camera.gimbal import GimbalSpec, wrap_pi
 
 
 @dataclass(frozen=True)
@@ -33,6 +33,11 @@ class GimbalLimits:
                 raise ValueError(f"gimbal limit {name} must be finite")
         if not (self.pitch_min <= self.pitch_max and self.yaw_min <= self.yaw_max):
             raise ValueError(f"gimbal limits out of order: {self}")
+
+    @classmethod
+    def of(cls, spec: GimbalSpec) -> GimbalLimits:
+        """The angles a ``[camera.gimbal]`` can reach."""
+        return cls(spec.pitch_min_rad, spec.pitch_max_rad, spec.yaw_min_rad, spec.yaw_max_rad)
 
     @classmethod
     def from_information(cls, msg: Any) -> GimbalLimits:

@@ -170,9 +170,7 @@ class LookAtMount:
     def __init__(self, gimbal: Any, rate_dps: float = GIMBAL_RATE_DPS) -> None:
         spec = gimbal.spec
         self.gimbal = gimbal
-        self.limits = GimbalLimits(
-            spec.pitch_min_rad, spec.pitch_max_rad, spec.yaw_min_rad, spec.yaw_max_rad
-        )
+        self.limits = GimbalLimits.of(spec)
         self.rate_rad_s = math.radians(rate_dps)
         self.aim_ne: np.ndarray | None = None
         self.pointing = RateLimitedPointing(self.limits, self.rate_rad_s)

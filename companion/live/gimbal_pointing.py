@@ -40,9 +40,7 @@ class LookAtPointing:
         self.detection_range_m = detection_range_m
         assert spec is not None
         self.link = link
-        self.configured = GimbalLimits(
-            spec.pitch_min_rad, spec.pitch_max_rad, spec.yaw_min_rad, spec.yaw_max_rad
-        )
+        self.configured = GimbalLimits.of(spec)
         self.pointing = RateLimitedPointing(self.configured, math.radians(rate_dps))
         self.period_s = 1.0 / hz
         self._next = -math.inf

@@ -37,7 +37,6 @@ from typing import Any
 
 import numpy as np
 
-from camera.gimbal import GimbalSpec
 from camera.pointing import GimbalLimits
 from companion.planning.aim import aim_point, reach_m
 from companion.planning.looks import LookBatch
@@ -49,11 +48,6 @@ DETECT_PARTICLES = 128  # particles (by weight) the planned pointing's detection
 def scored_looks(kl: int) -> np.ndarray:
     """The looks of a step (of ``kl``) the planned pointing's score tests: its middle and last."""
     return np.unique([(kl - 1) // 2, kl - 1])
-
-
-def limits_of(spec: GimbalSpec) -> GimbalLimits:
-    """The angles the ``[camera.gimbal]`` can reach."""
-    return GimbalLimits(spec.pitch_min_rad, spec.pitch_max_rad, spec.yaw_min_rad, spec.yaw_max_rad)
 
 
 def look_at_many(
@@ -163,7 +157,7 @@ class GimbalPlanModel:
         spec = sensor.camera.gimbal
         if spec is None:
             raise ValueError("a gimbal model needs a camera with a gimbal")
-        return cls(limits_of(spec), math.radians(rate_dps), sensor.detection_range_m, planned)
+        return cls(GimbalLimits.of(spec), math.radians(rate_dps), sensor.detection_range_m, planned)
 
     def view(self, altitude_m: float) -> tuple[GimbalLimits, float]:
         """(limits, reach m) of the look-at camera at ``altitude_m`` (``terminal.time_to_view``)."""
