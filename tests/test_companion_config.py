@@ -56,6 +56,21 @@ def test_a_bundled_name_loads_from_any_folder(tmp_path, monkeypatch):
         ({"speed": {"control": "yes"}}, "key 'speed.control'"),
         ({"speed": {"gain_per_s": -0.1}}, "key 'speed.gain_per_s'"),
         ({"tracker": {"estimator": "magic"}}, "key 'tracker.estimator'"),
+        (
+            {"tracker": {"detection_tail_prob": 0.02, "detection_tail_range_m": 250.0}},
+            "key 'tracker.detection_tail_prob': needs a detection range",
+        ),
+        (
+            {
+                "tracker": {
+                    "detection_full_range_m": 160.0,
+                    "detection_zero_range_m": 205.0,
+                    "detection_tail_prob": 0.02,
+                    "detection_tail_range_m": 200.0,
+                }
+            },
+            "key 'tracker.detection_tail_range_m': must be > detection_zero_range_m (205)",
+        ),
         ({"tracker": {"motoin": "road"}}, "unknown key 'tracker.motoin'"),
         ({"prior": {"size_m": [300.0, -1.0]}}, "key 'prior.size_m'"),
         ({"prior": {"centre_ne_m": [1.0]}}, "key 'prior.centre_ne_m'"),

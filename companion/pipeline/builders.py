@@ -39,6 +39,8 @@ def build_sensor(cfg: CompanionConfig) -> CameraSensor:
         t["false_alarm_prob"],
         math.radians(t["attitude_sigma_deg"]),
         cfg.detection_range_m,
+        detection_tail=cfg.detection_tail,
+        detection_correlation=t["detection_correlation"],
     )
 
 

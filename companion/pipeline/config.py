@@ -77,6 +77,34 @@ TRACKER_FIELDS = (
         doc="slant range where P_detect has fallen linearly to 0 (> detection_full_range_m)",
     ),
     Field(
+        "detection_tail_prob",
+        float,
+        0.0,
+        lo=0.0,
+        hi=1.0,
+        hi_open=True,
+        doc="share of the frames in which the target is still caught beyond "
+        "detection_zero_range_m, out to detection_tail_range_m (0: none)",
+    ),
+    Field(
+        "detection_tail_range_m",
+        float,
+        0.0,
+        lo=0.0,
+        hi=1e5,
+        doc="slant range where the detection tail ends (> detection_zero_range_m)",
+    ),
+    Field(
+        "detection_correlation",
+        float,
+        0.0,
+        lo=0.0,
+        hi=1.0,
+        hi_open=True,
+        doc="frame-to-frame correlation of the classifier's detect / miss outcomes "
+        "(0: independent frames, eq. 18)",
+    ),
+    Field(
         "attitude_sigma_deg",
         float,
         1.0,
@@ -263,6 +291,12 @@ class CompanionConfig:
         return None if r[1] <= 0.0 else r
 
     @property
+    def detection_tail(self) -> tuple[float, float] | None:
+        """(share, range) of the far detections beyond the zero range, or None."""
+        p = self.tracker["detection_tail_prob"]
+        return None if p <= 0.0 else (p, self.tracker["detection_tail_range_m"])
+
+    @property
     def bearing_sigma_rad(self) -> float:
         return math.radians(self.tracker["bearing_sigma_deg"])
 
@@ -319,6 +353,17 @@ def companion_config(raw: dict, path: Path | None = None) -> CompanionConfig:
             f"key 'tracker.detection_zero_range_m': must be > detection_full_range_m "
             f"({r_full:g}), got {r_zero:g}"
         )
+    if tracker["detection_tail_prob"] > 0.0:
+        if not r_zero > 0.0:
+            raise ConfigError(
+                "key 'tracker.detection_tail_prob': needs a detection range "
+                "(detection_zero_range_m > 0)"
+            )
+        if not tracker["detection_tail_range_m"] > r_zero:
+            raise ConfigError(
+                f"key 'tracker.detection_tail_range_m': must be > detection_zero_range_m "
+                f"({r_zero:g}), got {tracker['detection_tail_range_m']:g}"
+            )
     planner = read_table(raw.get("planner"), PLANNER_FIELDS, "planner")
     speed = read_table(raw.get("speed"), SPEED_FIELDS, "speed")
     if not speed["min_mps"] <= speed["cruise_mps"] <= speed["max_mps"]:

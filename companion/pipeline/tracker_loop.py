@@ -13,6 +13,10 @@ current particle set (eq. 11, clutter included) is used. A detection that no par
 ``reseed_after`` consecutive frames at about the same ground point means the filter lost the
 target: a ``reseed_fraction`` of the particles is re-drawn uniformly in a disc of
 ``reseed_radius_m`` around the detection's ground point (counted in ``counters["reseeds"]``).
+
+With ``[tracker] detection_correlation`` the sensor is told whether the frame before saw the
+target (a detection used), when that frame is at most ``CHAIN_GAP_S`` older: a run of misses
+then counts as the correlated looks it is, not as independent evidence.
 """
 
 from __future__ import annotations
@@ -30,6 +34,8 @@ from companion.tracking.camera_sensor import CameraSensor
 from companion.tracking.entropy import DEFAULT_ESTIMATOR
 from companion.tracking.filter import ParticleFilter
 from companion.tracking.particles import ParticleSet, log_sum_exp, normalize_log_weights
+
+CHAIN_GAP_S = 0.5  # frames further apart than this are taken as independent looks
 
 
 @dataclass(frozen=True)
@@ -88,6 +94,7 @@ class FrameTracker:
         self.reseed_radius_m = reseed_radius_m
         self._unexplained: list[np.ndarray] = []
         self.first_detection_s: float | None = None
+        self._previous_seen: bool | None = None  # the last processed frame used a detection
 
     def _choose(self, posed, detections: list[Detection]) -> tuple[int, float]:
         """Index of the most plausible detection and its best particle distance in sigmas."""
@@ -147,10 +154,12 @@ class FrameTracker:
             return None
         # area limits scale with the slant range along the optical axis (tilted cameras)
         dets = self.classifier.detect(image, self.camera, self.camera.viewing_range(pose))
+        previous = None
         if self.time_s is not None:
             self.pf.predict(time_s - self.time_s)
+            previous = self._previous_seen if time_s - self.time_s <= CHAIN_GAP_S else None
         self.time_s = time_s
-        posed = self.sensor.at(pose)
+        posed = self.sensor.at(pose, previous)
         used, ground = None, None
         if dets:
             self.counters["frames_with_blobs"] += 1
@@ -167,6 +176,7 @@ class FrameTracker:
             self.pf.update(posed, None)
             self.counters["no_detections"] += 1
             self._unexplained.clear()
+        self._previous_seen = used is not None
         self.counters["frames"] += 1
         mean, cov = self.pf.estimate()
         update_ms = (time.perf_counter() - t0) * 1e3

@@ -151,9 +151,7 @@ class LookBatch:
         if sensor.detection_range_m is None:
             pm = np.full(shape, sensor.p_miss)
         else:
-            r_full, r_zero = sensor.detection_range_m
-            ramp = np.clip((r_zero - np.sqrt(d2 + alt * alt)) / (r_zero - r_full), 0.0, 1.0)
-            pm = (1.0 - (1.0 - sensor.p_miss) * ramp).reshape(shape)
+            pm = sensor.miss_probability_at(np.sqrt(d2 + alt * alt)).reshape(shape)
         self.p_miss = pm
 
     def log_likelihood(

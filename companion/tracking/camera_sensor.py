@@ -26,7 +26,18 @@ Extensions (all off by default, giving eq. (18) exactly):
   model the paper points to for monocular vision): ``(1 - P_miss)`` up to the slant range
   ``r_full``, falling linearly to 0 at ``r_zero``. A classifier that resolves the target less
   well far away then misses it there without the filter reading the miss as strong evidence
-  that the target is absent.
+  that the target is absent;
+- ``detection_tail = (p_tail, r_tail)`` (with a detection range): beyond ``r_zero`` and up to
+  ``r_tail`` the target is still caught in a share ``p_tail`` of the frames it is in. A classifier
+  that now and then finds a far car is not a clutter source: the rare far detection then moves
+  the estimate (a uniform clutter density is ~1000 times below a target's bearing density), and
+  the many far misses each remove only ``p_tail`` of a particle's weight.
+- ``detection_correlation = c`` (frame to frame): a classifier that misses a far car in one frame
+  tends to miss it in the next (its size and contrast change slowly), so a run of misses is not
+  a run of independent looks. The outcomes are a two-state Markov chain with the stationary
+  P_detect ``h`` and lag-one correlation ``c``: after a frame that saw nothing P_detect is
+  ``h (1 - c)``, after one that saw the target ``h + c (1 - h)``. ``at(pose, previous)`` takes
+  the previous frame's outcome (None: independent, eq. 18). The planner's looks stay independent.
 
 ``CameraSensor`` holds the parameters; ``CameraSensor.at(pose)`` gives the sensor at one pose,
 which follows the tracking ``SensorModel`` interface (``log_likelihood(z, positions)`` and
@@ -81,6 +92,8 @@ class CameraSensor:
         attitude_sigma_rad: float = 0.0,
         detection_range_m: tuple[float, float] | None = None,
         measurement: str = "bearing2",
+        detection_tail: tuple[float, float] | None = None,
+        detection_correlation: float = 0.0,
     ) -> None:
         if measurement not in MEASUREMENTS:
             raise ValueError(f"measurement must be one of {MEASUREMENTS}, got {measurement!r}")
@@ -97,7 +110,21 @@ class CameraSensor:
                     f"detection_range_m must be 0 <= full < zero range, got {detection_range_m}"
                 )
             detection_range_m = (r_full, r_zero)
+        if detection_tail is not None:
+            p_tail, r_tail = (float(v) for v in detection_tail)
+            if detection_range_m is None or not (0.0 <= p_tail < 1.0 and r_tail > r_zero):
+                raise ValueError(
+                    "detection_tail must be (p in [0, 1), range > the zero range) with a "
+                    f"detection range, got {detection_tail}"
+                )
+            detection_tail = (p_tail, r_tail) if p_tail > 0.0 else None
+        if not 0.0 <= detection_correlation < 1.0:
+            raise ValueError(
+                f"detection_correlation must be in [0, 1), got {detection_correlation}"
+            )
+        self.detection_correlation = float(detection_correlation)
         self.detection_range_m = detection_range_m
+        self.detection_tail = detection_tail
         self.measurement = measurement
         self.obs_dim = 1 if measurement == "azimuth" else 2  # angles per observation
         self.camera = camera
@@ -115,17 +142,31 @@ class CameraSensor:
         if measurement == "azimuth":
             self.clutter_log_density = -math.log(2.0 * math.pi)
 
-    def at(self, pose: Pose) -> PosedCameraSensor:
-        """The sensor model with the camera at ``pose``."""
-        return PosedCameraSensor(self, pose)
+    def at(self, pose: Pose, previous: bool | None = None) -> PosedCameraSensor:
+        """The sensor model with the camera at ``pose``; ``previous``: whether the frame before
+        saw the target (None: not known, or frames taken as independent)."""
+        return PosedCameraSensor(self, pose, None if self.detection_correlation == 0 else previous)
+
+    def miss_probability_at(self, slant_m: np.ndarray) -> np.ndarray | float:
+        """P(miss | inside the footprint) at slant ranges (any shape): P_miss without a
+        detection range, else ``1 - (1 - P_miss) * ramp`` (the ramp with its tail)."""
+        if self.detection_range_m is None:
+            return self.p_miss
+        r_full, r_zero = self.detection_range_m
+        ramp = np.clip((r_zero - slant_m) / (r_zero - r_full), 0.0, 1.0)
+        if self.detection_tail is not None:
+            p_tail, r_tail = self.detection_tail
+            ramp = np.maximum(ramp, np.where(slant_m <= r_tail, p_tail, 0.0))
+        return 1.0 - (1.0 - self.p_miss) * ramp
 
 
 class PosedCameraSensor:
     """Eq. (18) at one camera pose (a tracking ``SensorModel``)."""
 
-    def __init__(self, sensor: CameraSensor, pose: Pose) -> None:
+    def __init__(self, sensor: CameraSensor, pose: Pose, previous: bool | None = None) -> None:
         self.sensor = sensor
         self.pose = pose
+        self.previous = previous
 
     def predict(self, positions: np.ndarray) -> Prediction:
         """Footprint membership and noise-free bearings (N, obs_dim) of ground positions (N, 2)."""
@@ -142,12 +183,16 @@ class PosedCameraSensor:
         """P(miss | inside the footprint): P_miss, or (N,) by slant range with a detection range."""
         s = self.sensor
         if s.detection_range_m is None:
-            return s.p_miss
-        r_full, r_zero = s.detection_range_m
-        c = self.pose.position_ned
-        d2 = (positions[:, 0] - c[0]) ** 2 + (positions[:, 1] - c[1]) ** 2 + c[2] ** 2
-        ramp = np.clip((r_zero - np.sqrt(d2)) / (r_zero - r_full), 0.0, 1.0)
-        return 1.0 - (1.0 - s.p_miss) * ramp
+            pm = s.p_miss
+        else:
+            c = self.pose.position_ned
+            d2 = (positions[:, 0] - c[0]) ** 2 + (positions[:, 1] - c[1]) ** 2 + c[2] ** 2
+            pm = s.miss_probability_at(np.sqrt(d2))
+        if self.previous is None:
+            return pm
+        hit, c = 1.0 - np.asarray(pm, float), s.detection_correlation
+        hit = hit + c * (1.0 - hit) if self.previous else hit * (1.0 - c)
+        return 1.0 - hit if np.ndim(hit) else float(1.0 - hit)
 
     def log_likelihood_many(self, pred: Prediction, zs: np.ndarray) -> np.ndarray:
         """log p(z | x) (B, N) for B observations ``zs`` (B, obs_dim) (a NaN row = empty

@@ -167,6 +167,36 @@ def test_detection_range_lowers_detection_with_slant_range_in_sampler_and_likeli
 def test_detection_range_is_validated():
     with pytest.raises(ValueError, match="detection_range_m"):
         CameraSensor(CAM, detection_range_m=(300.0, 200.0))
+    with pytest.raises(ValueError, match="detection_tail"):
+        CameraSensor(CAM, detection_range_m=(100.0, 200.0), detection_tail=(0.05, 150.0))
+    with pytest.raises(ValueError, match="detection_tail"):
+        CameraSensor(CAM, detection_tail=(0.05, 300.0))
+
+
+def test_detection_tail_catches_the_odd_far_target_and_moves_the_estimate():
+    """Beyond r_zero and out to r_tail P_detect is (1 - P_miss) p_tail, in the sampler and in
+    the likelihood alike; past r_tail (slant 371 m) it is 0. A far detection is then the
+    target's, not clutter's: its likelihood peaks at the particle it points to."""
+    wide = CameraModel(640, 480, hfov_rad=math.radians(140.0))
+    kw = {"p_miss": 0.1, "detection_range_m": (170.0, 220.0)}
+    tailed = CameraSensor(wide, detection_tail=(0.05, 320.0), **kw).at(LEVEL)
+    rng = np.random.default_rng(4)
+    for east, expect in ((0.0, 0.9), (200.0, 0.9 * 0.05), (280.0, 0.9 * 0.05), (340.0, 0.0)):
+        pt = np.array([[0.0, east]])
+        assert tailed.predict(pt).inside[0]
+        assert math.exp(tailed.log_likelihood(None, pt)[0]) == pytest.approx(1.0 - expect)
+        n = 4000
+        hits = sum(tailed.sample(pt, np.ones(1), rng) is not None for _ in range(n))
+        assert _binom_ok(hits, n, expect)
+    kw |= {"false_alarm_prob": 0.02, "sigma_rad": math.radians(0.5)}  # a calibrated bearing
+    tailed = CameraSensor(wide, detection_tail=(0.05, 320.0), **kw).at(LEVEL)
+    plain = CameraSensor(wide, **kw).at(LEVEL)
+    cloud = np.array([[0.0, 230.0], [0.0, 260.0], [30.0, 250.0]])
+    z = tailed.predict(cloud[1:2]).bearing[0]
+    ll_tail = tailed.log_likelihood(z, cloud)
+    ll_plain = plain.log_likelihood(z, cloud)
+    assert np.argmax(ll_tail) == 1 and ll_tail[1] - ll_tail[0] > 5.0
+    assert np.ptp(ll_plain) == 0.0  # without the tail the far detection is only clutter
 
 
 # -- the azimuth-only (bearing-only) measurement: one ground-plane angle ------------------------

@@ -167,6 +167,8 @@ def test_frames_per_step_is_validated():
         {"attitude_sigma_rad": 0.02},
         {"false_alarm_prob": 0.2},
         {"false_alarm_prob": 0.05, "detection_range_m": (120.0, 260.0)},
+        # a far tail: the odd detection out to 240 m
+        {"detection_range_m": (100.0, 170.0), "detection_tail": (0.05, 240.0)},
     ],
 )
 @pytest.mark.parametrize("stabilise", ["none", "level", "gimbal"])
