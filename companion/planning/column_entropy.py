@@ -29,9 +29,11 @@ the planner predicts the entropy the filter will report:
    budget (it gives up on them) are left out before their nodes are summed.
 4. Columns neither fits, and columns without a finite likelihood: ``boers`` at the particles.
 
-Columns equal up to scale share their mixture (``same_columns``). The likelihood comes from a
-``planning.column_likelihood.ColumnLikelihood``; ``CameraColumns`` is the camera sensor's (each
-column's pose group and what it saw). Pure: no I/O.
+Columns equal up to scale share their mixture (``same_columns``). The rule's per-column
+reductions and the equal columns' keys run as compiled passes (``planning.column_fused``) when
+numba is installed (``FUSED``); the array code here is the reference they are tested against.
+The likelihood comes from a ``planning.column_likelihood.ColumnLikelihood``; ``CameraColumns``
+is the camera sensor's (each column's pose group and what it saw). Pure: no I/O.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ import numpy as np
 from scipy.sparse import csr_matrix
 from scipy.spatial import cKDTree
 
-from companion.planning import column_kernels
+from companion.planning import column_fused, column_kernels
 from companion.planning.column_grid import grid_entropies
 from companion.planning.column_likelihood import ColumnLikelihood
 from companion.planning.mixture import log_mixture
@@ -56,6 +58,9 @@ CUBATURE_NSIGMA = 4.0
 CUBATURE_MAX_TERMS = 400_000
 WEIGHT_DROP = -40.0  # component weights below exp(-40) of a column's largest are dropped
 CUBATURE_BACKEND = "auto"  # the nodes' mixture: "numpy" (the sparse kernel, the reference), "auto"
+# the rule's reductions and the equal columns' keys: "numpy" (the reference), "fused"
+# (``planning.column_fused``, one compiled pass) or "auto" (fused when numba is installed)
+FUSED = "auto"
 
 
 @dataclass(frozen=True)
@@ -95,15 +100,21 @@ def column_entropies(
     prior_lw = np.asarray(prior_lw, float).reshape(len(x), -1)
     parent = np.asarray(parent, int).reshape(-1)
     ll = np.asarray(ll, float).reshape(len(x), -1)
-    ll = np.where(np.isnan(ll), -np.inf, ll)
     out = np.full(len(parent), np.nan)
     if len(parent) == 0:
         return out
-    with np.errstate(invalid="ignore"):
-        lpost = prior_lw[:, parent] + ll
-    lpost = np.where(np.isnan(lpost), -np.inf, lpost)
-    alive = np.any(np.isfinite(ll), axis=0) & np.any(np.isfinite(lpost), axis=0)
-    grid, _, r_lo, r_hi = reference_rule(x, lpost, motion.sigma(dt), rule)
+    if _fused():  # the rule's reductions in one compiled pass, without the (N, U) posterior
+        stats = column_fused.column_stats(x, prior_lw, parent, ll, math.log(rule.weight_floor))
+        massive, ll_finite = np.isfinite(stats[0]), stats[4]
+        grid, _, r_lo, r_hi = _rule_from_stats(*stats[:4], motion.sigma(dt), rule)
+    else:
+        ll = np.where(np.isnan(ll), -np.inf, ll)
+        with np.errstate(invalid="ignore"):
+            lpost = prior_lw[:, parent] + ll
+        lpost = np.where(np.isnan(lpost), -np.inf, lpost)
+        massive, ll_finite = np.any(np.isfinite(lpost), axis=0), np.any(np.isfinite(ll), axis=0)
+        grid, _, r_lo, r_hi = reference_rule(x, lpost, motion.sigma(dt), rule)
+    alive = ll_finite & massive
     same = same_columns(prior_lw)[parent]  # (U,) each column's parent, equivalent ones merged
     comps = motion.components(x_prev, dt)
     var = motion.variance(dt)
@@ -113,8 +124,9 @@ def column_entropies(
     on_grid = np.flatnonzero(alive & grid)
     if len(on_grid):
         out[on_grid] = grid_entropies(on_grid, r_lo, r_hi, comps, prior_lw, same, var, likelihood)
-    rest = np.flatnonzero(np.isnan(out) & np.any(np.isfinite(lpost), axis=0))
+    rest = np.flatnonzero(np.isnan(out) & massive)
     if len(rest):
+        ll = np.where(np.isnan(ll), -np.inf, ll)
         used, inv = np.unique(parent[rest], return_inverse=True)
         if log_mix is None:
             lm = log_mixture(x, x_prev, prior_lw[:, used], dt, motion)
@@ -126,6 +138,10 @@ def column_entropies(
     return out
 
 
+def _fused() -> bool:
+    return FUSED == "fused" or (FUSED == "auto" and column_fused.COMPILED)
+
+
 def warm_up(motion: Any, dt: float) -> None:
     """Compile the numba kernels this estimator may need now (numba compiles each on first
     use, ~1 s, else inside the first plan that needs it: the mixture at the particles is asked
@@ -134,6 +150,7 @@ def warm_up(motion: Any, dt: float) -> None:
     if not column_kernels.COMPILED:
         return
     column_kernels.warm_up()
+    column_fused.warm_up()
     ring = np.arange(300) * 2.399963
     unit = np.stack([np.cos(ring), np.sin(ring)], axis=1) * np.sqrt(np.arange(300) + 0.5)[:, None]
     sigma = motion.sigma(dt)
@@ -146,13 +163,16 @@ def same_columns(lw: np.ndarray) -> np.ndarray:
     """(P,) for each weight column (N, P) (log, any scale) the first one equal to it up to scale
     (weights below 1e-9 of a column's largest ignored): two fixed projections of the normalised
     weights, rounded. Such columns have the same mixture."""
-    top = np.max(lw, axis=0)
-    w = np.exp(lw - np.where(np.isfinite(top), top, 0.0)[None, :])
-    w = np.where(w >= 1e-9, w, 0.0)
-    w /= np.maximum(w.sum(axis=0), 1e-300)[None, :]
-    i = np.arange(len(lw))
-    proj = np.stack([np.cos(2.399963 * i) + 2.0, np.sin(1.618034 * i) + 2.0], axis=1)
-    keys = np.round((w.T @ proj) * 1e8)
+    if _fused():
+        keys = column_fused.same_keys(lw)
+    else:
+        top = np.max(lw, axis=0)
+        w = np.exp(lw - np.where(np.isfinite(top), top, 0.0)[None, :])
+        w = np.where(w >= 1e-9, w, 0.0)
+        w /= np.maximum(w.sum(axis=0), 1e-300)[None, :]
+        i = np.arange(len(lw))
+        proj = np.stack([np.cos(2.399963 * i) + 2.0, np.sin(1.618034 * i) + 2.0], axis=1)
+        keys = np.round((w.T @ proj) * 1e8)
     _, first, inv = np.unique(keys, axis=0, return_index=True, return_inverse=True)
     return first[inv.reshape(-1)]
 
@@ -198,20 +218,34 @@ def reference_rule(
     w = np.exp(rel)
     y = x - x.mean(axis=0)  # (moments about the cloud's middle: no cancellation)
     mom = w.T @ np.column_stack([np.ones(len(y)), y, y * y, y[:, 0] * y[:, 1]])  # (U, 6)
-    mom = mom[:, 1:] / np.where(ok, mom[:, 0], 1.0)[:, None]
-    cxx = mom[:, 2] - mom[:, 0] ** 2
-    cyy = mom[:, 3] - mom[:, 1] ** 2
-    cxy = mom[:, 4] - mom[:, 0] * mom[:, 1]
-    eig0 = 0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
-    s = np.minimum(sigma, np.maximum(np.sqrt(np.maximum(eig0, 0.0)), rule.min_scale * sigma))
     keep = rel >= math.log(rule.weight_floor)
-    pad = rule.pad_sigmas * sigma
     lo, hi = np.empty((len(m), 2)), np.empty((len(m), 2))
     for k in (0, 1):  # the extreme kept particles: the first kept in each sorted order
         order = np.argsort(x[:, k], kind="stable")
         kept = keep[order]
         lo[:, k] = x[order[np.argmax(kept, axis=0)], k]
         hi[:, k] = x[order[len(x) - 1 - np.argmax(kept[::-1], axis=0)], k]
+    return _rule_from_stats(m, mom, lo, hi, sigma, rule)
+
+
+def _rule_from_stats(
+    m: np.ndarray,
+    mom: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    sigma: float,
+    rule: ReferenceRule,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``reference_rule`` from the columns' largest log-weights ``m``, their weights' moments
+    ``mom`` (U, 6) (mass, ``y``, ``y^2``, ``y0 y1``) and the kept particles' box ``lo``, ``hi``."""
+    ok = np.isfinite(m)
+    mom = mom[:, 1:] / np.where(ok, mom[:, 0], 1.0)[:, None]
+    cxx = mom[:, 2] - mom[:, 0] ** 2
+    cyy = mom[:, 3] - mom[:, 1] ** 2
+    cxy = mom[:, 4] - mom[:, 0] * mom[:, 1]
+    eig0 = 0.5 * (cxx + cyy) - np.sqrt(0.25 * (cxx - cyy) ** 2 + cxy * cxy)
+    s = np.minimum(sigma, np.maximum(np.sqrt(np.maximum(eig0, 0.0)), rule.min_scale * sigma))
+    pad = rule.pad_sigmas * sigma
     lo = np.where(ok[:, None], lo - pad, 0.0)
     ext = np.where(ok[:, None], hi + pad - lo, 1.0)
     h = rule.spacing * s

@@ -7,7 +7,9 @@ Every column's grid is the part over its box of one lattice of spacing ``h = GRI
 quadrature), so that the columns share the sensor's work and the mixture's factors:
 
 - ``log q`` at the nodes: the separable kernel ``G0 diag(w) G1^T`` in float32, for every parent
-  on the union of the grids, or per column over its components (``_lattice_mixture``);
+  on the union of the grids, or per column over its components (``_lattice_mixture``, the
+  reference); compiled (``column_fused.lattice_log_mixture``), each component over its band of
+  nodes, a parent's columns sharing the components in reach of all their grids;
 - ``log L`` at the nodes: the footprint tested once per pose group on a window of the lattice
   around its footprints, the smooth inside part asked for only where a column's likelihood
   varies (``_touched_values``); a column whose box no footprint reaches has a constant
@@ -29,12 +31,13 @@ reference. Pure array code: no I/O.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from companion.planning import column_kernels
+from companion.planning import column_fused, column_kernels
 from companion.planning.column_likelihood import ColumnLikelihood
 
 GRID_SPACING = 1.25  # lattice spacing / the smallest scale of f
@@ -47,8 +50,10 @@ MIX_REACH = 6.0  # components within 6 sigma of a grid enter its mixture (as pla
 F32_CLIP = -28.0  # float32 kernel and weight factors below exp(-28) are 0 (no subnormals)
 BACKEND = "auto"  # the regular cells' loop: "numpy" (the reference), "compiled" or "auto"
 # the per-column lattice mixture: "numpy" (the reference: the float32 products of each column's
-# gathered components) or "compiled" (``column_kernels.banded_lattice_mixture``: each component
-# over its band of nodes); "auto": compiled when numba is installed
+# gathered components, or of the union of the grids), "compiled" (the same choice, the per-column
+# products by ``column_kernels.banded_lattice_mixture``: each component over its band of nodes)
+# or "fused" (``column_fused.lattice_log_mixture``: always the bands, a parent's columns on the
+# union of their grids, ``log q`` in the loop); "auto": fused when numba is installed
 LATTICE = "auto"
 
 
@@ -116,6 +121,11 @@ def _lattice_mixture(
     means, clw0, cpar = comps
     used, pidx = np.unique(parent[cols], return_inverse=True)
     pidx = pidx.reshape(-1)
+    if _fused_lattice():  # each parent's components over their bands, its weights in the loop
+        reach = MIX_REACH * math.sqrt(var)
+        return column_fused.lattice_log_mixture(
+            i0, big, h, comps, prior_lw, used, pidx, var, F32_CLIP, reach
+        )
     with np.errstate(invalid="ignore"):
         wl = clw0[:, None] + prior_lw[cpar][:, used]  # (K, P)
     wl = np.where(np.isnan(wl), -np.inf, wl)
@@ -176,7 +186,11 @@ def _lattice_mixture(
 
 
 def _compiled_lattice() -> bool:
-    return LATTICE == "compiled" or (LATTICE == "auto" and column_kernels.COMPILED)
+    return LATTICE == "compiled"
+
+
+def _fused_lattice() -> bool:
+    return LATTICE == "fused" or (LATTICE == "auto" and column_fused.COMPILED)
 
 
 @dataclass
@@ -333,6 +347,16 @@ def _dilate(a: np.ndarray) -> np.ndarray:
     return e
 
 
+@functools.lru_cache(maxsize=4)
+def _leggauss(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Legendre points and weights on [-1, 1] (read-only; numpy computes them from an
+    eigenproblem on every call)."""
+    t, w = np.polynomial.legendre.leggauss(n)
+    t.setflags(write=False)
+    w.setflags(write=False)
+    return t, w
+
+
 def _lagrange3(u: np.ndarray) -> np.ndarray:
     """Quadratic Lagrange weights (..., 3) on the nodes -1, 0, 1 at ``u`` (cell units)."""
     return np.stack([u * (u - 1.0) / 2.0, 1.0 - u * u, u * (u + 1.0) / 2.0], axis=-1)
@@ -343,7 +367,7 @@ def _interp_gl(v: np.ndarray, floor: np.ndarray) -> list[np.ndarray]:
     (C, n0, n1) arrays), interpolated from the 3 x 3 nodes around: tensor quadratic, separably
     (three shifted arrays per axis); values below ``floor`` (C,) are raised to it first (no
     infinities; a far tail's interpolant stays far below the column's largest)."""
-    t, _ = np.polynomial.legendre.leggauss(GL_POINTS)
+    t, _ = _leggauss(GL_POINTS)
     lag = _lagrange3(0.5 * t)  # (r, 3)
     v = np.maximum(np.where(np.isnan(v), -np.inf, v), floor[:, None, None])
     p = np.pad(v, ((0, 0), (1, 1), (0, 0)), mode="edge")
@@ -364,7 +388,7 @@ def _regular_sums(lq, tv, regular, top) -> tuple[np.ndarray, np.ndarray]:
     """Sums (C,) of ``f`` and ``f (log f - top)`` over the whole cells no cut crosses: per cell
     the tensor Gauss-Legendre rule on ``log f`` interpolated from the 3 x 3 nodes (compiled in
     ``planning.column_kernels`` when numba is there; this is the reference)."""
-    t, w = np.polynomial.legendre.leggauss(GL_POINTS)
+    t, w = _leggauss(GL_POINTS)
     wt = (0.25 * w[:, None] * w[None, :]).ravel()  # (T,) summing to 1
     floor = top - TAIL
     if BACKEND == "compiled" or (BACKEND == "auto" and column_kernels.COMPILED):
@@ -422,7 +446,7 @@ def _cell_points(x: np.ndarray, h: float, lo: np.ndarray, hi: np.ndarray, unifor
         a = np.maximum(sub - half, lo[:, None])
         b = np.minimum(sub + half, hi[:, None])
         return u, np.clip(b - a, 0.0, None) / h
-    t, w = np.polynomial.legendre.leggauss(GL_POINTS)
+    t, w = _leggauss(GL_POINTS)
     a = np.maximum(x - 0.5 * h, lo)
     b = np.maximum(np.minimum(x + 0.5 * h, hi), a)
     u = (0.5 * (a + b) - x)[:, None] / h + (0.5 * (b - a) / h)[:, None] * t[None, :]

@@ -13,6 +13,7 @@ import pytest
 
 from companion.planning import (
     column_entropy,
+    column_fused,
     column_grid,
     column_kernels,
     column_likelihood,
@@ -291,9 +292,9 @@ def test_compiled_sums_equal_their_sparse_references(planner_steps, monkeypatch)
     cubature = 0
     for step in steps[1::2]:
         got = {}
-        for backend in ("numpy", "auto"):
+        for backend, lattice in (("numpy", "numpy"), ("auto", "compiled")):
             monkeypatch.setattr(column_entropy, "CUBATURE_BACKEND", backend)
-            monkeypatch.setattr(column_grid, "LATTICE", backend)
+            monkeypatch.setattr(column_grid, "LATTICE", lattice)
             got[backend] = _batched(step, cloud.motion)
         assert np.all(np.isfinite(got["auto"]))
         assert np.allclose(got["auto"], got["numpy"], atol=1e-5, rtol=0.0)
@@ -361,9 +362,12 @@ def test_warm_up_compiles_what_the_plans_use():
 
     cloud = bench.build_cloud("spread", 500, 0)
     warm_up(cloud.motion, 1.0)
+    fused = [getattr(column_fused, n) for n in dir(column_fused)]
+    fused = [k for k in fused if hasattr(k, "py_func")]
     kernels = [
         column_kernels._sums_in_cells,
         column_kernels.banded_lattice_mixture,
+        *fused,
         *(
             getattr(kernels32, n)
             for n in dir(kernels32)
@@ -371,7 +375,7 @@ def test_warm_up_compiles_what_the_plans_use():
         ),
     ]
     before = [len(k.signatures) for k in kernels]
-    assert all(before[:2])
+    assert all(before[: 2 + len(fused)]) and len(fused) >= 4
     planner = RecedingHorizonPlanner(
         CoordinatedTurn(0.2), cloud.motion, bench.SENSOR, RhcConfig(estimator="quadrature")
     )
