@@ -29,6 +29,9 @@ class ControllerSpec:
     kind: str
     rhc: RhcConfig | None = None
     gain_per_s: float = 0.5
+    # rhc: base-policy steps after the horizon that the choice also scores (``planning.rollout``;
+    # 0: the plain planner)
+    rollout_steps: int = 0
 
 
 @dataclass(frozen=True)
@@ -66,12 +69,16 @@ def paper_specs(
     estimator: str = "piecewise-linear",
     predictive_runs: int = 0,
     entropy: str | None = None,
+    adaptive: bool = False,
+    rollout_steps: int = 0,
 ) -> dict[str, ExperimentSpec]:
     """The three experiments with the paper's values (Tables 2, Simulations 2-4). Simulation 3's
     sensor is bearing-only by default (``sim3_measurement="azimuth"``: eq. (18)'s scalar z~ and
     the paper's "better triangulation with the bearing-only sensor"); sim2 and sim4 keep the
     two-angle bearing. ``estimator`` is the planner's step entropy, ``entropy`` the filter's
-    realised one (default: the same estimator)."""
+    realised one (default: the same estimator). ``adaptive`` (section III-A's sample batches) and
+    ``rollout_steps`` (``planning.rollout``) apply to sim4's RHC only, the greedy baseline
+    unchanged."""
     common = {
         "n_u": 5,
         "n_samples": n_samples,
@@ -80,7 +87,7 @@ def paper_specs(
         "estimator": estimator,
         "predictive_runs": predictive_runs,
     }
-    sim4_rhc = RhcConfig(n_c=3, horizon_steps=6, dt_s=1.0, **common)
+    sim4_rhc = RhcConfig(n_c=3, horizon_steps=6, dt_s=1.0, adaptive=adaptive, **common)
     # the greedy baseline ("information surfing"): the same planner with a one-step horizon
     greedy = RhcConfig(n_c=1, horizon_steps=1, dt_s=1.0, **common)
     long = RhcConfig(n_c=2, horizon_steps=4, dt_s=0.5, **common)
@@ -122,7 +129,7 @@ def paper_specs(
             (150.0, 100.0),
             "target",
             (
-                ControllerSpec("rhc", "rhc", sim4_rhc),
+                ControllerSpec("rhc", "rhc", sim4_rhc, rollout_steps=rollout_steps),
                 ControllerSpec("proportional", "proportional"),
                 ControllerSpec("greedy", "rhc", greedy),
             ),

@@ -39,6 +39,8 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
         raise UserError(f"--duration-s: must be > 0, got {args.duration_s}")
     fidelity = getattr(args, "fidelity", "paper")
     sensor = getattr(args, "sensor", "azimuth")  # sim3's option; sim2/sim4 keep bearing2
+    if getattr(args, "rollout_steps", 0) < 0:
+        raise UserError(f"--rollout-steps: must be >= 0, got {args.rollout_steps}")
     if args.predictive_runs < 0:
         raise UserError(f"--predictive-runs: must be >= 0, got {args.predictive_runs}")
     spec = paper_specs(
@@ -49,6 +51,8 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
         args.estimator,
         args.predictive_runs,
         args.entropy,
+        getattr(args, "adaptive", False),
+        getattr(args, "rollout_steps", 0),
     )[name]
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     camera = camera_setup(args)
@@ -107,6 +111,7 @@ def experiment_outputs(args: argparse.Namespace, name: str) -> dict[str, Any]:
                         "name": c.name,
                         "kind": c.kind,
                         "rhc": None if c.rhc is None else dataclasses.asdict(c.rhc),
+                        "rollout_steps": c.rollout_steps,
                     }
                     for c in spec.controllers
                 ],
@@ -188,6 +193,20 @@ def _register(name: str, help_text: str) -> Any:
         if name in ("sim3", "sim4"):
             add_camera_flags(p)
         if name == "sim4":
+            p.add_argument(
+                "--adaptive",
+                action="store_true",
+                help="RHC: further batches of N_s samples until the best candidate separates "
+                "from the runner-up, up to 100 (section III-A; the greedy baseline unchanged)",
+            )
+            p.add_argument(
+                "--rollout-steps",
+                type=int,
+                default=0,
+                help="RHC: score each candidate over its horizon plus this many steps of the "
+                "proportional base policy after it (a rollout cost-to-go, planning/rollout.py; "
+                "default 0, the plain planner)",
+            )
             p.add_argument(
                 "--fidelity",
                 choices=("paper", "full"),

@@ -35,6 +35,7 @@ from companion.planning.aim import aim_point, reach_m
 from companion.planning.platform import CoordinatedTurn, PlatformState, bank_angle
 from companion.planning.proportional import ProportionalController
 from companion.planning.rhc import RecedingHorizonPlanner, RhcConfig
+from companion.planning.rollout import RolloutPlanner
 from companion.tracking.camera_sensor import CameraSensor, ground_azimuth, wrap_angle
 from companion.tracking.filter import ParticleFilter
 from companion.tracking.motion import RandomWalk, RoadMotion
@@ -222,7 +223,10 @@ def run_one(
             rhc = dataclasses.replace(
                 rhc, pointing=camera.pointing, gimbal_rate_dps=camera.rate_dps
             )
-        planner = RecedingHorizonPlanner(platform, motion, sensor, rhc)
+        if controller.rollout_steps:
+            planner = RolloutPlanner(platform, motion, sensor, rhc, controller.rollout_steps)
+        else:
+            planner = RecedingHorizonPlanner(platform, motion, sensor, rhc)
     prop = ProportionalController(controller.gain_per_s, U_MAX)
     predictor = None
     if spec.predict_proportional:
