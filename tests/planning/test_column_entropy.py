@@ -3,10 +3,7 @@ called per column, on the three planner cloud kinds of ``benchmarks/planner_entr
 spread search cloud, a tight tracked one, a road cloud), built by the real filter and scored
 through the fast planner's column structure (detections and "saw nothing" columns)."""
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -29,12 +26,7 @@ from companion.planning.column_entropy import (
 from companion.planning.column_likelihood import CameraColumns
 from companion.tracking.entropy import GridQuadrature, boers
 from companion.tracking.particles import ParticleSet, normalize_log_weights
-
-_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "planner_entropy.py"
-_SPEC = importlib.util.spec_from_file_location("planner_entropy_bench", _PATH)
-bench = importlib.util.module_from_spec(_SPEC)
-sys.modules[_SPEC.name] = bench  # (dataclasses look their module up)
-_SPEC.loader.exec_module(bench)
+from tests.planning.column_steps import batched_entropies, bench, planner_steps_by_kind
 
 TOLERANCE = 0.02  # nat, per column, against GridQuadrature()
 
@@ -42,18 +34,7 @@ TOLERANCE = 0.02  # nat, per column, against GridQuadrature()
 @pytest.fixture(scope="module")
 def planner_steps():
     """Per cloud kind: the cloud and the six horizon steps of one standard plan."""
-    out = {}
-    for kind in bench.KINDS:
-        cloud = bench.build_cloud(kind, 500, 0)
-        out[kind] = (cloud, bench.planner_steps(cloud, 0))
-    return out
-
-
-def _batched(step, motion):
-    lik = CameraColumns(step.sensors, step.group, step.z)
-    return column_entropies(
-        step.x_prev, step.x, step.prior_lw, step.parent, step.ll, motion, 1.0, lik, step.log_mix
-    )
+    return planner_steps_by_kind()
 
 
 def _grid_flags(step, motion):
@@ -69,7 +50,7 @@ def test_matches_grid_quadrature_per_column(kind, planner_steps):
     rng = np.random.default_rng(1)
     diffs, seen = [], set()
     for step in steps:
-        got = _batched(step, cloud.motion)
+        got = batched_entropies(step, cloud.motion)
         assert np.all(np.isfinite(got))
         grid = _grid_flags(step, cloud.motion)
         for u in rng.permutation(len(got))[:6]:
@@ -95,7 +76,7 @@ def test_grid_columns_converge_to_the_reference_integral(kind, planner_steps):
     cloud, steps = planner_steps[kind]
     mine, ref = [], []
     for step in steps[:3]:
-        got = _batched(step, cloud.motion)
+        got = batched_entropies(step, cloud.motion)
         for u in np.flatnonzero(_grid_flags(step, cloud.motion))[:2]:
             truth = bench.converged_column(step, int(u), cloud.motion)
             mine.append(got[u] - truth)
@@ -110,9 +91,9 @@ def test_compiled_loops_equal_numpy_reference(planner_steps, monkeypatch):
         cloud, steps = planner_steps[kind]
         for step in steps[::2]:
             monkeypatch.setattr(column_grid, "BACKEND", "numpy")
-            ref = _batched(step, cloud.motion)
+            ref = batched_entropies(step, cloud.motion)
             monkeypatch.setattr(column_grid, "BACKEND", "compiled")
-            got = _batched(step, cloud.motion)
+            got = batched_entropies(step, cloud.motion)
             assert np.allclose(got, ref, atol=1e-9, rtol=0.0)
 
 
@@ -295,7 +276,7 @@ def test_compiled_sums_equal_their_sparse_references(planner_steps, monkeypatch)
         for backend, lattice in (("numpy", "numpy"), ("auto", "compiled")):
             monkeypatch.setattr(column_entropy, "CUBATURE_BACKEND", backend)
             monkeypatch.setattr(column_grid, "LATTICE", lattice)
-            got[backend] = _batched(step, cloud.motion)
+            got[backend] = batched_entropies(step, cloud.motion)
         assert np.all(np.isfinite(got["auto"]))
         assert np.allclose(got["auto"], got["numpy"], atol=1e-5, rtol=0.0)
         cub = ~_grid_flags(step, cloud.motion)
@@ -322,7 +303,7 @@ def test_cubature_leaves_out_only_the_columns_the_reference_gives_up(planner_ste
     column keeps its value."""
     cloud, steps = planner_steps["spread"]
     step = steps[3]
-    full = _batched(step, cloud.motion)
+    full = batched_entropies(step, cloud.motion)
     cub = ~_grid_flags(step, cloud.motion)
     mixed = False
     for budget in (10_000, 30_000, 100_000, 300_000):

@@ -2,10 +2,7 @@
 references they replace, on the planner steps of ``benchmarks/planner_entropy.py``'s three cloud
 kinds (500 particles) and on hand-made cases for the paths those steps may not reach."""
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,35 +10,18 @@ import pytest
 from companion.planning import column_entropy, column_fused, column_grid
 from companion.planning.column_entropy import (
     _rule_from_stats,
-    column_entropies,
     reference_rule,
     same_columns,
 )
-from companion.planning.column_likelihood import CameraColumns
-
-_PATH = Path(__file__).resolve().parents[2] / "benchmarks" / "planner_entropy.py"
-_SPEC = importlib.util.spec_from_file_location("planner_entropy_bench_fused", _PATH)
-bench = importlib.util.module_from_spec(_SPEC)
-sys.modules[_SPEC.name] = bench
-_SPEC.loader.exec_module(bench)
+from tests.planning.column_steps import batched_entropies, bench, planner_steps_by_kind
 
 pytestmark = pytest.mark.skipif(not column_fused.COMPILED, reason="numba is not installed")
 
 
 @pytest.fixture(scope="module")
 def planner_steps():
-    out = {}
-    for kind in bench.KINDS:
-        cloud = bench.build_cloud(kind, 500, 0)
-        out[kind] = (cloud, bench.planner_steps(cloud, 0))
-    return out
-
-
-def _entropies(step, motion):
-    lik = CameraColumns(step.sensors, step.group, step.z)
-    return column_entropies(
-        step.x_prev, step.x, step.prior_lw, step.parent, step.ll, motion, 1.0, lik, step.log_mix
-    )
+    """Per cloud kind: the cloud and the six horizon steps of one standard plan."""
+    return planner_steps_by_kind()
 
 
 def _set(monkeypatch, fused: str, lattice: str) -> None:
@@ -57,9 +37,9 @@ def test_fused_estimator_equals_the_reference(kind, planner_steps, monkeypatch):
     checked = 0
     for step in steps:
         _set(monkeypatch, "numpy", "numpy")
-        ref = _entropies(step, cloud.motion)
+        ref = batched_entropies(step, cloud.motion)
         _set(monkeypatch, "auto", "auto")
-        got = _entropies(step, cloud.motion)
+        got = batched_entropies(step, cloud.motion)
         assert np.array_equal(np.isnan(got), np.isnan(ref))
         fin = np.isfinite(ref)
         assert np.allclose(got[fin], ref[fin], atol=1e-6, rtol=0.0)
