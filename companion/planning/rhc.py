@@ -276,29 +276,14 @@ class RecedingHorizonPlanner:
         x0, lw0 = _inputs(positions, log_weights)
         looks, offsets = self.looks(state, x0, lw0, controls)
         ev = self._score(x0, lw0, controls, looks, rng, cfg.n_samples, stop)
-        batches_dropped, samples_skipped = 0, 0
-        if cfg.adaptive:
-            while ev.costs.shape[1] < cfg.max_samples and not separated(ev.costs):
-                more = min(cfg.sample_batch, cfg.max_samples - ev.costs.shape[1])
-                if more < 2:
-                    break
-                if not ev.complete or (stop is not None and stop()):
-                    samples_skipped = cfg.max_samples - ev.costs.shape[1]
-                    break
-                extra = self._score(x0, lw0, controls, looks, rng, more, stop)
-                if not extra.complete:
-                    batches_dropped = 1
-                    samples_skipped = cfg.max_samples - ev.costs.shape[1]
-                    break
-                ev = ev.concat(extra)
+        ev, batches_dropped, samples_skipped = self.sample_until_separated(
+            ev, lambda n: self._score(x0, lw0, controls, looks, rng, n, stop), stop
+        )
         mean, bound = cost_statistics(ev.costs)
         done = np.ones(len(controls), bool) if ev.evaluated is None else ev.evaluated
         best = int(np.flatnonzero(done)[np.argmin(mean[done])])
         rollout = self.platform.rollout(state, controls, cfg.dt_s)
-        if cfg.tie_break != "none":
-            tied = tied_with_best(ev.costs, best)
-            if np.count_nonzero(tied) > 1:
-                best = self._break_tie(state, positions, log_weights, rollout, tied, rng)
+        best = self.tie_broken(state, positions, log_weights, rollout, ev.costs, best, rng)
         predictive = None
         if cfg.predictive_runs:
             predictive = self.predictive_costs(
@@ -329,6 +314,49 @@ class RecedingHorizonPlanner:
             offsets if cfg.pointing == "planned" else None,
             gimbal,
         )
+
+    def sample_until_separated(
+        self,
+        ev: Evaluation,
+        score_more: Callable[[int], Evaluation],
+        stop: Callable[[], bool] | None = None,
+    ) -> tuple[Evaluation, int, int]:
+        """With ``adaptive``, further batches of samples (``score_more(n)``) until the best
+        candidate separates from the runner-up or ``max_samples`` (section III-A): (the
+        evaluation, batches dropped cut short, samples skipped)."""
+        cfg = self.config
+        if not cfg.adaptive:
+            return ev, 0, 0
+        while ev.costs.shape[1] < cfg.max_samples and not separated(ev.costs):
+            more = min(cfg.sample_batch, cfg.max_samples - ev.costs.shape[1])
+            if more < 2:
+                break
+            if not ev.complete or (stop is not None and stop()):
+                return ev, 0, cfg.max_samples - ev.costs.shape[1]
+            extra = score_more(more)
+            if not extra.complete:
+                return ev, 1, cfg.max_samples - ev.costs.shape[1]
+            ev = ev.concat(extra)
+        return ev, 0, 0
+
+    def tie_broken(
+        self,
+        state: PlatformState,
+        positions: np.ndarray,
+        log_weights: np.ndarray,
+        rollout: Rollout,
+        costs: np.ndarray,
+        best: int,
+        rng: np.random.Generator,
+    ) -> int:
+        """``best``, or the tie-break's choice among the candidates whose sampled costs the
+        horizon cannot tell apart from it (``tie_break`` "none": ``best``)."""
+        if self.config.tie_break == "none":
+            return best
+        tied = tied_with_best(costs, best)
+        if np.count_nonzero(tied) > 1:
+            return self._break_tie(state, positions, log_weights, rollout, tied, rng)
+        return best
 
     def _evaluated(
         self,

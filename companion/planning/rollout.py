@@ -34,9 +34,8 @@ from companion.planning.platform import (
     wrap_angle,
 )
 from companion.planning.rhc import Plan, RecedingHorizonPlanner, RhcConfig
-from companion.planning.scoring import cost_statistics, separated
+from companion.planning.scoring import cost_statistics
 from companion.planning.terminal import predicted_track
-from companion.planning.tie_break import tied_with_best
 from companion.tracking.camera_sensor import CameraSensor
 
 BASE_GAIN_PER_S = 0.5  # the base policy's gain: Simulation 2's proportional controller
@@ -131,22 +130,13 @@ class RolloutPlanner(RecedingHorizonPlanner):
         t = cfg.horizon_steps
         ext = self.extended_controls(state, positions, log_weights, rng)
         ev = self.evaluate(state, positions, log_weights, ext, rng, cfg.n_samples, stop)
-        if cfg.adaptive:
-            while ev.complete and ev.costs.shape[1] < cfg.max_samples and not separated(ev.costs):
-                more = min(cfg.sample_batch, cfg.max_samples - ev.costs.shape[1])
-                if more < 2 or (stop is not None and stop()):
-                    break
-                extra = self.evaluate(state, positions, log_weights, ext, rng, more, stop)
-                if not extra.complete:
-                    break
-                ev = ev.concat(extra)
+        ev, _, _ = self.sample_until_separated(
+            ev, lambda n: self.evaluate(state, positions, log_weights, ext, rng, n, stop), stop
+        )
         full_mean, _ = cost_statistics(ev.costs)
         best = int(np.nanargmin(full_mean))
         rollout = self.platform.rollout(state, controls, cfg.dt_s)
-        if cfg.tie_break != "none":
-            tied = tied_with_best(ev.costs, best)
-            if np.count_nonzero(tied) > 1:
-                best = self._break_tie(state, positions, log_weights, rollout, tied, rng)
+        best = self.tie_broken(state, positions, log_weights, rollout, ev.costs, best, rng)
         head = np.nansum(ev.step_entropy[:, :, :t], axis=2)
         mean, bound = cost_statistics(head)
         predictive = None
